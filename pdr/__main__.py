@@ -1,0 +1,5 @@
+import sys
+
+from pdr.cli.main import main
+
+sys.exit(main())

@@ -1,0 +1,34 @@
+"""Where the shipped configs (array presets, smoother/detector YAML) and models live.
+
+pdr is installed from its source tree (``pip install -e .``, see README); the shipped files stay
+in ``configs/`` and ``models/`` beside the ``pdr/`` package, and are found from ``pdr.__file__``,
+so every command works from any working directory. ``PDR_HOME`` overrides the root.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def project_root() -> Path:
+    """Return the folder that holds ``configs/`` and ``models/``."""
+    env = os.environ.get("PDR_HOME")
+    root = Path(env) if env else Path(__file__).resolve().parents[1]
+    if not (root / "configs").is_dir():
+        raise FileNotFoundError(
+            f"pdr's shipped configs were not found under {root}: install pdr from its source "
+            "tree with `pip install -e .` (README), or set PDR_HOME to the folder holding "
+            "configs/ and models/"
+        )
+    return root
+
+
+def config_path(*parts: str) -> Path:
+    """Path of a shipped config, e.g. ``config_path("arrays", "mimu22bt.json")``."""
+    return project_root().joinpath("configs", *parts)
+
+
+def model_path(*parts: str) -> Path:
+    """Path of a shipped model file, e.g. ``model_path("stance_tcn.onnx")``."""
+    return project_root().joinpath("models", *parts)
