@@ -45,12 +45,13 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
 def main(argv: list[str] | None = None) -> int:
     """Run the ``pdr`` command line; returns the exit status."""
     args = build_parser().parse_args(argv)
-    warnings.showwarning = _show_warning
-    try:
-        return int(args._run(args) or 0)
-    except PdrError as e:
-        print(f"pdr: error: {e}", file=sys.stderr)
-        return 2
+    with warnings.catch_warnings():
+        warnings.showwarning = _show_warning
+        try:
+            return int(args._run(args) or 0)
+        except PdrError as e:
+            print(f"pdr: error: {e}", file=sys.stderr)
+            return 2
 
 
 if __name__ == "__main__":

@@ -1,0 +1,88 @@
+import numpy as np
+import pytest
+
+from pdr.detect.scores import (
+    PYSHOE_TRAIN,
+    PYSHOE_VALIDATION,
+    PYSHOE_WALKS,
+    best_threshold,
+    f1_curve,
+    score_stance,
+)
+
+T = np.arange(20) * 0.01
+
+
+def mask(s):
+    return np.array([c == "1" for c in s])
+
+
+def test_per_sample_scores():
+    pred = mask("01111000001110000000")
+    lab = mask("11110000011110000000")
+    s = score_stance(T, pred, lab)
+    tp, fp, fn = 6, 1, 2
+    assert s.precision == pytest.approx(tp / (tp + fp))
+    assert s.recall == pytest.approx(tp / (tp + fn))
+    assert s.f1 == pytest.approx(2 * tp / (2 * tp + fp + fn))
+    # onsets: +0.01 and +0.01 s; offsets: +0.01 and 0 s
+    assert s.onset_error_s == pytest.approx(0.01)
+    assert s.offset_error_s == pytest.approx(0.005)
+    assert (s.n_label_phases, s.n_pred_phases, s.n_missed_phases) == (2, 2, 0)
+
+
+def test_timing_matches_the_most_overlapping_phase_and_counts_misses():
+    pred = mask("01000111110000000000")
+    lab = mask("01111111100000001110")
+    s = score_stance(T, pred, lab)
+    assert s.onset_error_s == pytest.approx(0.04)  # phase 5..9 overlaps most (4 samples)
+    assert s.offset_error_s == pytest.approx(0.01)
+    assert s.n_missed_phases == 1
+
+
+def test_empty_conventions():
+    none = np.zeros(20, bool)
+    s = score_stance(T, none, none)
+    assert (s.precision, s.recall, s.f1) == (1.0, 1.0, 1.0) and np.isnan(s.onset_error_s)
+    s = score_stance(T, none, mask("0111" + "0" * 16))
+    assert (s.precision, s.recall, s.f1) == (0.0, 0.0, 0.0) and s.n_missed_phases == 1
+    with pytest.raises(ValueError, match="lengths differ"):
+        score_stance(T, none[:5], none)
+
+
+def test_f1_curve_equals_scoring_each_threshold():
+    rng = np.random.default_rng(0)
+    stats = [rng.lognormal(size=50), rng.lognormal(size=80)]
+    stats[1][[3, 7]] = np.nan
+    labels = [s < 1.2 for s in stats]
+    labels[1] ^= rng.random(80) < 0.2
+    grid = np.geomspace(0.1, 10, 25)
+    curve = f1_curve(stats, labels, grid)
+    for g, c in zip(grid, curve, strict=True):
+        direct = np.mean([score_stance(np.arange(len(s)), s < g, lab).f1
+                          for s, lab in zip(stats, labels, strict=True)])  # fmt: skip
+        assert c == pytest.approx(direct)
+    probs = [1 / (1 + s) for s in stats]
+    for g, c in zip(grid / 10, f1_curve(probs, labels, grid / 10, stance_below=False),
+                    strict=True):  # fmt: skip
+        direct = np.mean([score_stance(np.arange(len(p)), p >= g, lab).f1
+                          for p, lab in zip(probs, labels, strict=True)])  # fmt: skip
+        assert c == pytest.approx(direct)
+
+
+def test_best_threshold_finds_the_separating_value():
+    rng = np.random.default_rng(1)
+    stats = [np.concatenate([rng.uniform(0.1, 1, 100), rng.uniform(5, 50, 100)])]
+    labels = [np.arange(200) < 100]
+    choice = best_threshold(stats, labels)
+    assert 1.0 < choice.threshold <= 5.0 and choice.mean_f1 == 1.0
+    assert choice.grid.shape == choice.f1.shape == (200,)
+    with pytest.raises(ValueError, match="at least one"):
+        best_threshold([], [])
+
+
+def test_pyshoe_split(shared_data):
+    names = sorted(p.name for p in (shared_data / "pyshoe_vicon").iterdir() if p.is_dir())
+    assert list(PYSHOE_WALKS) == names
+    assert list(PYSHOE_VALIDATION) == [names[i] for i in (0, 5, 10, 15, 20, 25, 30, 35)]
+    assert sorted(PYSHOE_TRAIN + PYSHOE_VALIDATION) == names and len(PYSHOE_TRAIN) == 30
