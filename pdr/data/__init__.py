@@ -1,0 +1,36 @@
+"""Walks in and out.
+
+The in-memory :class:`Walk`, the walk format (``shared/walk-format.md``) and its validation,
+crop/resample, the public-dataset loaders, and the estimator result files.
+"""
+
+from pdr.data.array import load_array, read_array, write_array
+from pdr.data.io import read_walk, walk_columns, write_walk
+from pdr.data.pyshoe import read_pyshoe_mat
+from pdr.data.resample import crop, resample
+from pdr.data.results import read_stance, read_trajectory, write_stance, write_trajectory
+from pdr.data.trajectory import Trajectory
+from pdr.data.validate import WalkFormatWarning
+from pdr.data.walk import ArrayGeometry, Walk, WalkBatch, to_batch
+
+__all__ = [
+    "ArrayGeometry",
+    "Trajectory",
+    "Walk",
+    "WalkBatch",
+    "WalkFormatWarning",
+    "crop",
+    "load_array",
+    "read_array",
+    "read_pyshoe_mat",
+    "read_stance",
+    "read_trajectory",
+    "read_walk",
+    "resample",
+    "to_batch",
+    "walk_columns",
+    "write_array",
+    "write_stance",
+    "write_trajectory",
+    "write_walk",
+]

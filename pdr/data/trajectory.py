@@ -13,16 +13,18 @@ import numpy as np
 
 @dataclass
 class Trajectory:
-    """Attributes:
-    t: ``(T,)`` s.
-    p_l: ``(T, 3)`` m, position of the body origin in L.
-    q_lb: ``(T, 4)`` orientation q^LB, scalar first.
-    v_l: ``(T, 3)`` m/s, velocity in L.
-    b_g: ``(T, K, 3)`` rad/s estimated gyro biases in S_i, or None.
-    b_a: ``(T, K, 3)`` m/s² estimated accelerometer biases in S_i, or None.
-    stance: ``(T,)`` bool, the stance mask that was used, or None.
-    std: marginal standard deviations by column name of the format (``std_px``, ``std_yaw``,
-        ``std_bg0_x``, …), each ``(T,)``.
+    """An estimated trajectory of one walk.
+
+    Attributes:
+        t: ``(T,)`` s.
+        p_l: ``(T, 3)`` m, position of the body origin in L.
+        q_lb: ``(T, 4)`` orientation q^LB, scalar first.
+        v_l: ``(T, 3)`` m/s, velocity in L.
+        b_g: ``(T, K, 3)`` rad/s estimated gyro biases in S_i, or None.
+        b_a: ``(T, K, 3)`` m/s² estimated accelerometer biases in S_i, or None.
+        stance: ``(T,)`` bool, the stance mask that was used, or None.
+        std: marginal standard deviations by column name of the format (``std_px``,
+            ``std_yaw``, ``std_bg0_x``, …), each ``(T,)``.
     """
 
     t: np.ndarray

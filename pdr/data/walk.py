@@ -8,9 +8,12 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
+
+if TYPE_CHECKING:
+    import torch
 
 
 @dataclass(frozen=True)
@@ -52,7 +55,8 @@ class Walk:
         ref_q: ``(T, 4)`` reference q^LB, scalar first, or None.
         bias_g: ``(T, K, 3)`` rad/s true gyro biases in S_i (simulated data), or None.
         bias_a: ``(T, K, 3)`` m/s² true accelerometer biases in S_i, or None.
-        meta: the contents of meta.json (``name``, ``source``, ``license``, ``notes``, ``gravity``…).
+        meta: the contents of meta.json (``name``, ``source``, ``license``, ``notes``,
+            ``gravity``, …).
         extra: further per-sample columns of imu.csv kept verbatim, name → ``(T,)``.
     """
 
@@ -138,7 +142,7 @@ class WalkBatch:
 def to_batch(
     walks: list[Walk],
     stance: list[np.ndarray] | None = None,
-    dtype: torch.dtype = torch.float64,
+    dtype: torch.dtype | None = None,
     device: torch.device | str | None = None,
 ) -> WalkBatch:
     """Stack walks of one array geometry into a padded :class:`WalkBatch`.
@@ -147,9 +151,12 @@ def to_batch(
         walks: B walks, all with the same array geometry (K sensors).
         stance: per-walk ``(T_b,)`` stance masks or probabilities overriding the walks' labels;
             None uses each walk's ``stance`` labels where all walks have them.
-        dtype: floating dtype of the tensors (float64 by default).
+        dtype: floating dtype of the tensors (None: float64).
         device: torch device.
     """
+    import torch  # here, not at import time: the data layer loads without torch
+
+    dtype = torch.float64 if dtype is None else dtype
     if not walks:
         raise ValueError("to_batch needs at least one walk")
     geo = walks[0].array
