@@ -17,21 +17,19 @@ import pdr.cli
 from pdr.errors import PdrError
 
 
-def _subcommands() -> dict[str, object]:
-    mods = {}
-    for info in pkgutil.iter_modules(pdr.cli.__path__):
-        if info.name.startswith("cmd_"):
-            mods[info.name[4:]] = importlib.import_module(f"pdr.cli.{info.name}")
-    return dict(sorted(mods.items()))
+def _subcommand_names() -> list[str]:
+    names = (m.name for m in pkgutil.iter_modules(pdr.cli.__path__))
+    return sorted(n[4:] for n in names if n.startswith("cmd_"))
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every subcommand."""
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser with every subcommand, or with just ``only`` (a faster start)."""
     parser = argparse.ArgumentParser(
         prog="pdr", description="Pedestrian dead reckoning for foot-mounted IMU arrays."
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name, mod in _subcommands().items():
+    for name in [only] if only else _subcommand_names():
+        mod = importlib.import_module(f"pdr.cli.cmd_{name}")
         p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
@@ -44,7 +42,10 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
 
 def main(argv: list[str] | None = None) -> int:
     """Run the ``pdr`` command line; returns the exit status."""
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    first = next((a for a in argv if not a.startswith("-")), None)
+    only = first if first in _subcommand_names() else None
+    args = build_parser(only).parse_args(argv)
     with warnings.catch_warnings():
         warnings.showwarning = _show_warning
         try:
