@@ -1,0 +1,62 @@
+# The shipped stance detector: python -m training fit --config configs/detector/tcn.yaml
+# (a few minutes on one CPU thread; on GPUs add --trainer.accelerator gpu --trainer.devices N
+#  --trainer.strategy ddp). Then:
+# python -m training export --ckpt runs/tcn/checkpoints/best.ckpt --out models/stance_detector.onnx
+seed_everything: 0
+trainer:
+  accelerator: cpu
+  devices: 1
+  max_epochs: 25
+  log_every_n_steps: 8
+  default_root_dir: runs/tcn
+  enable_progress_bar: false
+  logger:
+    class_path: lightning.pytorch.loggers.CSVLogger
+    init_args:
+      save_dir: runs/tcn
+      name: logs
+  callbacks:
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+      init_args:
+        dirpath: runs/tcn/checkpoints
+        filename: best
+        monitor: val_f1
+        mode: max
+        save_last: true
+model:
+  hidden: 32
+  kernel_size: 3
+  dilations: [1, 2, 4, 8, 16, 32]
+  lookahead: 8
+  lr: 0.003
+  weight_decay: 0.0001
+  pos_weight: null
+data:
+  data_dir: null
+  rate_hz: 200.0
+  feature_window_s: 1.0
+  crop_s: 5.0
+  warmup_s: 1.7
+  ignore_margin: 3
+  vicon_weight: 0.5
+  samples_per_epoch: 256
+  batch_size: 16
+  num_workers: 0
+  seed: 0
+  augment:
+    gyr_bias: 0.02
+    acc_bias: 0.2
+    gyr_noise: 0.005
+    acc_noise: 0.05
+    scale: 0.01
+    stretch: [0.85, 1.2]
+  sim:
+    walks: 3
+    val_walks: 1
+    presets: [random, stairs]
+    speeds: [slow, normal, fast, run]
+    duration_s: 30.0
+    rates: [100.0, 200.0, 400.0]
+    biases: [paper-like, calibrated, none]
+    weight: 0.5
+    seed: 1000

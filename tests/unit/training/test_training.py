@@ -1,0 +1,139 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("lightning")
+import lightning as L  # noqa: E402
+
+from pdr.detect.onnx_detector import OnnxStanceDetector, sha256_file  # noqa: E402
+from pdr.errors import ConfigError  # noqa: E402
+from training.__main__ import fit_from_config, load_fit_config  # noqa: E402
+from training.data import (  # noqa: E402
+    CropDataset,
+    SeedSampler,
+    StanceDataModule,
+    label_weights,
+    split_walk_dirs,
+)
+from training.export import THRESHOLDS  # noqa: E402
+from training.export import main as export_main  # noqa: E402
+from training.metrics import mean_scores  # noqa: E402
+from training.model import StanceDetectorModule, StanceTCN  # noqa: E402
+
+TINY_DATA = dict(val_positions=(0,), crop_s=1.0, warmup_s=0.5, samples_per_epoch=4, batch_size=2)
+
+
+def test_label_weights_ignore_a_margin_around_transitions():
+    stance = np.array([0, 0, 0, 0, 1, 1, 1, 1, 1, 0, 0, 0], dtype=bool)
+    w = label_weights(stance, margin=2, walk_weight=0.5)
+    np.testing.assert_array_equal(w, [0.5, 0.5, 0, 0, 0, 0, 0.5, 0, 0, 0, 0, 0.5])
+
+
+def test_seed_sampler_is_reproducible_and_new_every_epoch():
+    a, b = SeedSampler(8, seed=3), SeedSampler(8, seed=3)
+    assert list(a) == list(b) and len(a) == 8
+    first = list(a)
+    a.set_epoch(1)
+    assert list(a) != first
+
+
+def test_receptive_field_is_what_the_network_sees():
+    net = StanceTCN(hidden=4, dilations=(1, 2, 4))
+    assert net.receptive_field == 15
+    with torch.no_grad():  # positive weights and inputs: every ReLU passes, no zero gradients
+        for p in net.parameters():
+            p.fill_(0.1)
+    x = torch.ones(1, 40, 8, requires_grad=True)
+    net(x)[0, 30].backward()
+    seen = torch.nonzero(x.grad.abs().sum(-1)[0]).flatten()
+    assert seen.min() == 30 - 14 and seen.max() == 30  # causal, 15 samples
+
+
+def test_crops_are_deterministic_with_unweighted_warmup(toy_data_dir):
+    dm = StanceDataModule(data_dir=str(toy_data_dir), **TINY_DATA)
+    dm.setup("fit")
+    ds = dm.train_dataloader().dataset
+    assert isinstance(ds, CropDataset)
+    x, y, w = ds[123]
+    x2, _, _ = ds[123]
+    warmup = 199  # at least the 1-s feature window's context, though warmup_s asks for 100
+    assert x.shape == (warmup + 200, 8) and y.shape == w.shape == (warmup + 200,)
+    torch.testing.assert_close(x, x2)
+    assert torch.all(w[:warmup] == 0) and torch.any(w[warmup:] > 0)
+    assert not torch.equal(ds[124][0], x)
+
+
+def test_a_few_lightning_steps_train_the_network(toy_data_dir):
+    dm = StanceDataModule(data_dir=str(toy_data_dir), **TINY_DATA)
+    with torch.random.fork_rng():  # a fixed initialisation, global RNG state left as it was
+        torch.manual_seed(0)
+        module = StanceDetectorModule(hidden=8, dilations=(1, 2), lookahead=2)
+    before = [p.detach().clone() for p in module.parameters()]
+    trainer = L.Trainer(
+        fast_dev_run=2, accelerator="cpu", logger=False, enable_checkpointing=False,
+        enable_progress_bar=False, enable_model_summary=False,
+    )  # fmt: skip
+    trainer.fit(module, dm)
+    assert all(not torch.equal(a, b) for a, b in zip(before, module.parameters(), strict=True))
+    assert module.pos_weight.item() == pytest.approx(dm.negative_positive_ratio())
+    assert 0.0 <= trainer.callback_metrics["val_f1"].item() <= 1.0
+
+
+def test_config_fit_then_export_writes_a_consistent_model_card(toy_data_dir, tmp_path):
+    run = tmp_path / "run"
+    cfg = load_fit_config(
+        "configs/detector/tcn.yaml",
+        [
+            "--data.data_dir", str(toy_data_dir), "--data.val_positions", "[0]",
+            "--data.crop_s", "1.0", "--data.warmup_s", "0.5", "--data.samples_per_epoch", "4",
+            "--data.batch_size", "2", "--model.hidden", "8", "--model.dilations", "[1, 2]",
+            "--trainer.max_epochs", "1", "--trainer.default_root_dir", str(run),
+            "--trainer.logger", "false",
+            "--data.sim", json.dumps({"walks": 1, "val_walks": 1, "presets": ["random"],
+                                      "speeds": ["normal"], "duration_s": 4.0}),
+            "--trainer.callbacks", json.dumps([{
+                "class_path": "lightning.pytorch.callbacks.ModelCheckpoint",
+                "init_args": {"dirpath": str(run), "filename": "best", "monitor": "val_f1",
+                              "mode": "max"},
+            }]),
+        ],
+    )  # fmt: skip
+    fit_from_config(cfg)
+    out = tmp_path / "m.onnx"
+    assert export_main(["--ckpt", str(run / "best.ckpt"), "--out", str(out)]) == 0
+    card = json.loads(out.with_suffix(".json").read_text())
+    assert card["sha256"] == sha256_file(out)
+    assert card["threshold"] in THRESHOLDS
+    assert card["validation"]["walks"] == ["toy0"]
+    assert card["receptive_field"] == 7 and card["lookahead"] == 8
+    assert card["train_time_to_checkpoint_s"] > 0
+    assert set(card["validation_sim"]) == {"sim/random/normal"}
+    det = OnnxStanceDetector(out)
+    assert det.threshold == card["threshold"]
+
+
+def test_config_overrides_and_errors(tmp_path):
+    cfg = load_fit_config("configs/detector/tcn.yaml", ["--model.hidden", "16"])
+    assert cfg["model"]["hidden"] == 16 and cfg["trainer"]["max_epochs"] > 0
+    with pytest.raises(ConfigError, match="pairs"):
+        load_fit_config("configs/detector/tcn.yaml", ["--model.hidden"])
+    with pytest.raises(ConfigError, match="unknown config section"):
+        fit_from_config({"modle": {}})
+
+
+def test_mean_scores_average_over_walks_and_skip_missing_timing():
+    a = {"f1": 1.0, "precision": 1.0, "recall": 1.0, "onset_error_s": 0.01, "offset_error_s": 0.03}
+    b = {"f1": 0.5, "precision": 0.25, "recall": 1.0, "onset_error_s": float("nan"),
+         "offset_error_s": float("nan")}  # fmt: skip
+    m = mean_scores([a, b])
+    assert m["f1"] == 0.75 and m["precision"] == 0.625 and m["onset_error_s"] == 0.01
+
+
+def test_validation_split_is_the_shared_one(shared_data):
+    from pdr.detect.scores import PYSHOE_VALIDATION
+
+    train, val = split_walk_dirs(shared_data / "pyshoe_vicon")
+    assert tuple(d.name for d in val) == PYSHOE_VALIDATION
+    assert len(train) == 30 and not {d.name for d in train} & set(PYSHOE_VALIDATION)

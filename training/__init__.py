@@ -1,0 +1,7 @@
+"""Training and export of the learned stance detector (needs the ``train`` extra: lightning, onnx).
+
+``python -m training fit --config configs/detector/tcn.yaml`` trains (LightningCLI);
+``python -m training export --ckpt CKPT --out models/stance_detector.onnx`` exports the ONNX
+model and its card; ``python -m training latency MODEL`` times onnxruntime. This package imports
+pdr; pdr never imports it.
+"""

@@ -1,0 +1,170 @@
+"""The stance network (a causal dilated TCN) and its LightningModule.
+
+The network maps normalized features ``(B, T, C)`` (``pdr.detect.features``) to per-sample logits
+``(B, T)``. It is causal: output ``t`` depends on features ``t - receptive_field + 1 .. t`` only
+(left zero padding in every layer), and is trained to give the stance probability of sample
+``t - lookahead``: a fixed look-ahead of ``lookahead`` samples (the detector's latency).
+"""
+
+from __future__ import annotations
+
+import time
+
+import lightning as L
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from pdr.detect.features import FEATURE_NAMES
+from training.metrics import mean_scores, walk_scores
+
+
+class CausalBlock(nn.Module):
+    """``x + W1 relu(conv_dilated(x))``: a residual block with left padding only."""
+
+    def __init__(self, channels: int, kernel_size: int, dilation: int):
+        super().__init__()
+        self.pad = (kernel_size - 1) * dilation
+        self.conv = nn.Conv1d(channels, channels, kernel_size, dilation=dilation)
+        self.mix = nn.Conv1d(channels, channels, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``x: (B, H, T)`` → ``(B, H, T)``."""
+        return x + self.mix(F.relu(self.conv(F.pad(x, (self.pad, 0)))))
+
+
+class StanceTCN(nn.Module):
+    """Causal dilated 1-D CNN: features ``(B, T, C)`` → stance logits ``(B, T)``.
+
+    Receptive field ``1 + (kernel_size - 1) * sum(dilations)`` samples.
+    """
+
+    def __init__(
+        self,
+        in_channels: int = len(FEATURE_NAMES),
+        hidden: int = 32,
+        kernel_size: int = 3,
+        dilations: tuple[int, ...] = (1, 2, 4, 8, 16, 32),
+    ):
+        super().__init__()
+        self.inp = nn.Conv1d(in_channels, hidden, 1)
+        self.blocks = nn.Sequential(*[CausalBlock(hidden, kernel_size, d) for d in dilations])
+        self.out = nn.Conv1d(hidden, 1, 1)
+        self.receptive_field = 1 + (kernel_size - 1) * sum(dilations)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``x: (B, T, C)`` normalized features → ``(B, T)`` logits."""
+        h = F.relu(self.inp(x.transpose(1, 2)))
+        return self.out(self.blocks(h))[:, 0]
+
+
+class StanceProbability(nn.Module):
+    """The exported graph: features ``(B, T, C)`` → probabilities ``(B, T)`` (sigmoid of logits)."""
+
+    def __init__(self, net: StanceTCN):
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``x: (B, T, C)`` → ``(B, T)`` in [0, 1]."""
+        return torch.sigmoid(self.net(x))
+
+
+class StanceDetectorModule(L.LightningModule):
+    """Trains :class:`StanceTCN` with a weighted, class-balanced BCE.
+
+    Args:
+        hidden: channels of the TCN.
+        kernel_size: kernel of the dilated convolutions.
+        dilations: dilation of each residual block.
+        lookahead: samples by which the output lags the sample it classifies.
+        lr: AdamW learning rate.
+        weight_decay: AdamW weight decay.
+        pos_weight: BCE weight of stance samples (None: the swing/stance ratio of the training
+            data, from the data module).
+
+    """
+
+    def __init__(
+        self,
+        hidden: int = 32,
+        kernel_size: int = 3,
+        dilations: tuple[int, ...] = (1, 2, 4, 8, 16, 32),
+        lookahead: int = 8,
+        lr: float = 3e-3,
+        weight_decay: float = 1e-4,
+        pos_weight: float | None = None,
+    ):
+        super().__init__()
+        self.save_hyperparameters()
+        self.net = StanceTCN(len(FEATURE_NAMES), hidden, kernel_size, tuple(dilations))
+        self.lookahead = lookahead
+        self.register_buffer("pos_weight", torch.tensor(1.0 if pos_weight is None else pos_weight))
+        self._val: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def setup(self, stage: str) -> None:
+        """Take the class balance from the data module where ``pos_weight`` was not given."""
+        dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        if self.hparams.pos_weight is None and dm is not None and stage == "fit":
+            self.pos_weight.fill_(dm.negative_positive_ratio())
+
+    def on_fit_start(self) -> None:
+        """Start the clock of the training time recorded in checkpoints."""
+        self._fit_start = time.perf_counter()
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        """Record the wall time since the start of fit (the model card reports it)."""
+        checkpoint["train_time_s"] = time.perf_counter() - getattr(self, "_fit_start", 0.0)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``x: (B, T, C)`` → logits ``(B, T)``; logit t classifies sample ``t - lookahead``."""
+        return self.net(x)
+
+    def aligned(self, x: torch.Tensor) -> torch.Tensor:
+        """Return logits ``(B, T)`` aligned with the samples of ``x (B, T, C)``.
+
+        Zero features are appended for the last ``lookahead`` samples, as the ONNX detector does.
+        """
+        pad = x.new_zeros(x.shape[0], self.lookahead, x.shape[2])
+        return self(torch.cat([x, pad], dim=1))[:, self.lookahead :]
+
+    def training_step(self, batch, batch_idx):
+        """Weighted BCE on a batch of crops: ``x (B, T, C)``, labels and weights ``y, w (B, T)``."""
+        x, y, w = batch
+        d = self.lookahead
+        # Crops are cut from inside walks: real future samples, not padding, follow each label.
+        logits = self(x)[:, d:]
+        y, w = y[:, : y.shape[1] - d], w[:, : w.shape[1] - d]
+        loss = F.binary_cross_entropy_with_logits(
+            logits, y, weight=w, pos_weight=self.pos_weight, reduction="sum"
+        ) / w.sum().clamp_min(1.0)
+        self.log("train_loss", loss, prog_bar=True, batch_size=x.shape[0])
+        return loss
+
+    def validation_step(self, batch, batch_idx):
+        """Whole validation walks, one per batch: ``x (1, T, C)``, ``y (1, T)``."""
+        x, y, _ = batch
+        p = torch.sigmoid(self.aligned(x))
+        self._val.append((p[0].float().cpu().numpy(), y[0].cpu().numpy() > 0.5))
+
+    def on_validation_epoch_end(self) -> None:
+        """F1/precision/recall and onset/offset timing error (s), means over validation walks."""
+        if not self._val:
+            return
+        rate = self.trainer.datamodule.rate_hz
+        scores = mean_scores(
+            [walk_scores(np.arange(len(y)) / rate, p >= 0.5, y) for p, y in self._val]
+        )
+        self._val.clear()
+        for name, value in scores.items():
+            self.log(f"val_{name}", value, prog_bar=name == "f1", sync_dist=True)
+
+    def configure_optimizers(self):
+        """AdamW with cosine decay over the run."""
+        opt = torch.optim.AdamW(
+            self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay
+        )
+        steps = self.trainer.estimated_stepping_batches
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(int(steps), 1))
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
