@@ -190,7 +190,11 @@ class CropDataset(Dataset):
 
 
 class WholeWalkDataset(Dataset):
-    """Whole walks, unaugmented: ``(x (T, C), y (T,), w (T,))`` per item (validation)."""
+    """Whole walks, unaugmented: ``(x (T, C), y (T,), w (T,), i)`` per item (validation).
+
+    ``i`` is the walk's index, so that scores gathered from DDP ranks (each scores its share of
+    the walks; the distributed sampler repeats some to even the shares) are counted once per walk.
+    """
 
     def __init__(self, walks: list[LabelledWalk], window: int, mean: np.ndarray, std: np.ndarray):
         self.items = []
@@ -206,14 +210,15 @@ class WholeWalkDataset(Dataset):
         return len(self.items)
 
     def __getitem__(self, i: int):
-        return self.items[i]
+        return (*self.items[i], i)
 
 
 class SeedSampler(Sampler[int]):
     """Yield ``n`` crop seeds per epoch, drawn from ``(seed, epoch)``.
 
-    Reproducible, new every epoch, and the same on every DDP rank (Lightning's distributed
-    wrapper then splits them).
+    Reproducible, new every epoch, and the same on every DDP rank: Lightning wraps the sampler
+    in its ``DistributedSamplerWrapper``, which gives each rank a disjoint share of the seeds (so
+    ranks train on different crops) and forwards ``set_epoch``.
     """
 
     def __init__(self, n: int, seed: int):

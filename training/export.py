@@ -5,11 +5,14 @@
 
 Writes ``<out>`` (the ONNX graph: ``features (batch, time, C)`` float32 → ``p_stance (batch,
 time)``, dynamic batch and time axes) and ``<out>.json`` (the card, see ``models/README.md``). The
-decision threshold is the one that maximizes the per-sample F1, averaged over the real (pyshoe)
-TRAINING walks (:func:`pdr.detect.scores.best_threshold`); the validation metrics in the card are
-then those of the exported file in onnxruntime on the fixed validation walks at that threshold
-(means over walks and per walk, :func:`pdr.detect.scores.score_stance`), and on held-out
-simulated walks per path and speed.
+decision threshold is chosen on the real (pyshoe) TRAINING walks only: with ``--threshold-from
+f1`` (default) the one that maximizes the per-sample F1 averaged over them
+(:func:`pdr.detect.scores.best_threshold`); with ``--threshold-from ekf`` the one of a 0.05 grid
+that minimizes the median over them of the EKF's 2-D ARMSE against VICON
+(:func:`training.downstream.ekf_threshold`: what the detector is for). The validation metrics in
+the card are then those of the exported file in onnxruntime on the fixed validation walks at that
+threshold (means over walks and per walk, :func:`pdr.detect.scores.score_stance`), and on
+held-out simulated walks per path and speed.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from pdr.data.atomic import atomic_path, write_text_atomic
 from pdr.detect.features import FEATURE_NAMES
 from pdr.detect.onnx_detector import OnnxStanceDetector, sha256_file
 from pdr.detect.scores import best_threshold
-from training.data import LabelledWalk, StanceDataModule
+from training.data import LabelledWalk, StanceDataModule, split_walk_dirs
 from training.metrics import mean_scores, walk_scores
 from training.model import StanceDetectorModule, StanceProbability, StanceTCN
 
@@ -107,36 +110,55 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", required=True, help="output .onnx (the card goes beside it)")
     parser.add_argument("--opset", type=int, default=OPSET)
     parser.add_argument("--data-dir", default=None, help="pyshoe_vicon folder (default: ckpt's)")
+    parser.add_argument(
+        "--threshold-from", choices=("f1", "ekf"), default="f1",
+        help="criterion on the real training walks: mean per-sample F1, or median EKF ARMSE",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     # A checkpoint of our own training (its hyper-parameters hold dataclasses): full unpickling.
     ckpt = torch.load(args.ckpt, map_location="cpu", weights_only=False)
-    module = StanceDetectorModule(**ckpt["hyper_parameters"])
-    module.load_state_dict(ckpt["state_dict"])
-    module.eval()
+    module = StanceDetectorModule.load_from_checkpoint(
+        args.ckpt, map_location="cpu", weights_only=False
+    ).eval()
     data = ckpt[StanceDataModule.__qualname__]
-    hparams = dict(ckpt.get("datamodule_hyper_parameters", {}))
-    if args.data_dir is not None:
-        hparams["data_dir"] = args.data_dir
+    override = {} if args.data_dir is None else {"data_dir": args.data_dir}
+    dm = StanceDataModule.load_from_checkpoint(
+        args.ckpt, map_location="cpu", weights_only=False, **override
+    )
+    hparams = dict(dm.hparams)
     out = Path(args.out)
     card_path = out.with_suffix(".json")
     export_onnx(module.net, out, args.opset)
     card = build_card(module, data, hparams, out, args.opset, 0.5, ckpt.get("train_time_s"))
     write_text_atomic(card_path, json.dumps(card, indent=1))
 
-    dm = StanceDataModule(**hparams)
     dm.setup("validate")
     det = OnnxStanceDetector(out)
     real_train = [w for w in dm.train_walks if w.group == "pyshoe"]
     p_train = predict_walks(det, real_train)
-    choice = best_threshold(
+    f1_choice = best_threshold(
         p_train, [w.stance for w in real_train], stance_below=False, grid=THRESHOLDS
     )
-    card["threshold"] = choice.threshold
+    threshold = card["threshold_max_f1"] = f1_choice.threshold
+    if args.threshold_from == "ekf":
+        from pdr.detect.registry import detect_stance
+        from training.downstream import ekf_threshold, read_walks
+
+        train_dirs, _ = split_walk_dirs(dm.data_dir, dm.hparams.val_positions)
+        walks = read_walks(train_dirs[: dm.hparams.max_train_walks])
+        probs = [detect_stance(w, str(out)).p_stance for w in walks]
+        threshold, medians = ekf_threshold(walks, probs)
+        card["threshold_from"] = (
+            f"min over a 0.05 grid of the median EKF 2-D ARMSE (pdr.ekf, pdr.metrics.armse_2d) "
+            f"over the {len(walks)} real (pyshoe) training walks"
+        )
+        card["threshold_search_median_armse_m"] = medians
+    card["threshold"] = threshold
 
     def scores(walks: list[LabelledWalk], probs: list[np.ndarray]) -> dict[str, dict]:
         return {
-            w.name: walk_scores(w.t, p >= choice.threshold, w.stance)
+            w.name: walk_scores(w.t, p >= threshold, w.stance)
             for w, p in zip(walks, probs, strict=True)
         }
 

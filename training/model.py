@@ -17,7 +17,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from pdr.detect.features import FEATURE_NAMES
-from training.metrics import mean_scores, walk_scores
+from training.metrics import SCORE_NAMES, mean_scores, walk_scores
 
 
 class CausalBlock(nn.Module):
@@ -101,7 +101,7 @@ class StanceDetectorModule(L.LightningModule):
         self.net = StanceTCN(len(FEATURE_NAMES), hidden, kernel_size, tuple(dilations))
         self.lookahead = lookahead
         self.register_buffer("pos_weight", torch.tensor(1.0 if pos_weight is None else pos_weight))
-        self._val: list[tuple[np.ndarray, np.ndarray]] = []
+        self._val: dict[int, list[float]] = {}
 
     def setup(self, stage: str) -> None:
         """Take the class balance from the data module where ``pos_weight`` was not given."""
@@ -143,22 +143,40 @@ class StanceDetectorModule(L.LightningModule):
         return loss
 
     def validation_step(self, batch, batch_idx):
-        """Whole validation walks, one per batch: ``x (1, T, C)``, ``y (1, T)``."""
-        x, y, _ = batch
-        p = torch.sigmoid(self.aligned(x))
-        self._val.append((p[0].float().cpu().numpy(), y[0].cpu().numpy() > 0.5))
+        """Score a whole validation walk (one per batch) at threshold 0.5.
+
+        The batch is ``x (1, T, C)``, labels and weights ``y, w (1, T)`` and the walk's index.
+        """
+        x, y, _, index = batch
+        p = torch.sigmoid(self.aligned(x)[0]) >= 0.5
+        label = y[0].cpu().numpy() > 0.5
+        t = np.arange(len(label)) / self.trainer.datamodule.rate_hz
+        scores = walk_scores(t, p.cpu().numpy(), label)
+        self._val[int(index)] = [scores[k] for k in SCORE_NAMES]
 
     def on_validation_epoch_end(self) -> None:
-        """F1/precision/recall and onset/offset timing error (s), means over validation walks."""
-        if not self._val:
-            return
-        rate = self.trainer.datamodule.rate_hz
-        scores = mean_scores(
-            [walk_scores(np.arange(len(y)) / rate, p >= 0.5, y) for p, y in self._val]
-        )
+        """Log F1/precision/recall and onset/offset error (s), means over validation walks.
+
+        Under DDP each rank scored its share of the walks: the per-walk scores are gathered from
+        all ranks and every walk counted once, so every rank logs the same means (what
+        ModelCheckpoint monitors) whatever the number of ranks.
+        """
+        n = len(self.trainer.datamodule.val_walks)
+        local = torch.full((n, 1 + len(SCORE_NAMES)), float("nan"))  # float32: any backend
+        local[:, 0] = 0.0
+        for i, values in self._val.items():
+            local[i] = torch.tensor([1.0, *values])
         self._val.clear()
-        for name, value in scores.items():
-            self.log(f"val_{name}", value, prog_bar=name == "f1", sync_dist=True)
+        ranks = self.all_gather(local.to(self.device)).reshape(-1, n, local.shape[1]).cpu()
+        per_walk = []
+        for i in range(n):
+            seen = torch.nonzero(ranks[:, i, 0] > 0).flatten()
+            if len(seen):
+                per_walk.append(dict(zip(SCORE_NAMES, ranks[seen[0], i, 1:].tolist(), strict=True)))
+        if not per_walk:
+            return
+        for name, value in mean_scores(per_walk).items():  # sync_dist: a no-op mean of equal
+            self.log(f"val_{name}", value, prog_bar=name == "f1", sync_dist=True)  # values
 
     def configure_optimizers(self):
         """AdamW with cosine decay over the run."""

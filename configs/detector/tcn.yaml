@@ -1,7 +1,19 @@
-# The shipped stance detector: python -m training fit --config configs/detector/tcn.yaml
-# (a few minutes on one CPU thread; on GPUs add --trainer.accelerator gpu --trainer.devices N
-#  --trainer.strategy ddp). Then:
-# python -m training export --ckpt runs/tcn/checkpoints/best.ckpt --out models/stance_detector.onnx
+# The shipped stance detector (LightningCLI; needs the train extra): from the repository root
+#   python -m training fit --config configs/detector/tcn.yaml
+# (a few minutes on one CPU thread). Relative paths below (runs/tcn) are relative to the working
+# directory; from elsewhere pass this file's full path. Then:
+#   python -m training export --ckpt runs/tcn/checkpoints/best.ckpt --out models/stance_detector.onnx
+#   python -m training downstream --out runs/tcn/downstream.json   (trajectory errors)
+# Any key can be overridden: --trainer.max_epochs 5, --data.sim.walks 0, ...
+# Scale-out (Lightning DDP; every rank reads all walks, trains on its own share of each epoch's
+# samples_per_epoch crops, and scores its share of the validation walks, gathered before
+# logging; batch_size is per rank, so the effective batch is ranks x batch_size):
+#   one machine, 4 GPUs:  --trainer.accelerator gpu --trainer.devices 4 --trainer.strategy ddp
+#   2 CPU processes:      --trainer.accelerator cpu --trainer.devices 2 --trainer.strategy ddp
+#   2 nodes x 8 GPUs: the same command on every node, with
+#     MASTER_ADDR=node0 MASTER_PORT=29500 NODE_RANK=<0|1> in the environment and
+#     --trainer.accelerator gpu --trainer.devices 8 --trainer.num_nodes 2 --trainer.strategy ddp
+#   (or under torchrun / SLURM srun, which Lightning detects).
 seed_everything: 0
 trainer:
   accelerator: cpu

@@ -170,3 +170,16 @@ def test_shipped_model_detects_stance_on_a_validation_walk(shared_data):
     p = det.predict_proba(walk.t, walk.gyr, walk.acc, walk.array.r_sb, gravity=walk.gravity())
     f1 = score_stance(walk.t, p >= det.threshold, walk.stance).f1
     assert f1 > 0.80  # 0.816 measured with the shipped model (models/README.md)
+
+
+def test_shipped_model_gives_a_good_ekf_trajectory_on_a_validation_walk(shared_data):
+    from pdr.data.io import read_walk
+    from pdr.detect.registry import detect_stance
+    from pdr.ekf import ekf_trajectory
+    from pdr.metrics import evaluate
+
+    with pytest.warns():  # pyshoe's jittery time stamps are reported
+        walk = read_walk(shared_data / "pyshoe_vicon" / "2017-11-22-11-22-03")  # validation
+    armse = evaluate(walk, ekf_trajectory(walk, detect_stance(walk, "learned").stance))
+    # 0.036 m measured (the walk's own per-trial-tuned labels: 0.035 m; models/README.md)
+    assert armse["armse_2d_m"] < 0.04

@@ -29,8 +29,8 @@ def toy_walk(seed: int, n: int = 1200) -> Walk:
 
 @pytest.fixture(scope="session")
 def toy_data_dir(tmp_path_factory):
-    """Three toy walks; with ``val_positions=(0,)`` the first is the validation walk."""
+    """Four toy walks; with ``val_positions=(0,)`` the first is the validation walk."""
     root = tmp_path_factory.mktemp("toy_walks")
-    for seed in range(3):
+    for seed in range(4):
         write_walk(toy_walk(seed), root / f"walk{seed}")
     return root

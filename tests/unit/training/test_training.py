@@ -1,4 +1,8 @@
+import csv
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -6,10 +10,12 @@ import torch
 
 pytest.importorskip("lightning")
 import lightning as L  # noqa: E402
+from lightning.fabric.utilities.distributed import DistributedSamplerWrapper  # noqa: E402
 
+import training.__main__ as training_cli  # noqa: E402
 from pdr.detect.onnx_detector import OnnxStanceDetector, sha256_file  # noqa: E402
-from pdr.errors import ConfigError  # noqa: E402
-from training.__main__ import fit_from_config, load_fit_config  # noqa: E402
+from pdr.resources import config_path  # noqa: E402
+from training.__main__ import main as training_main  # noqa: E402
 from training.data import (  # noqa: E402
     CropDataset,
     SeedSampler,
@@ -18,10 +24,10 @@ from training.data import (  # noqa: E402
     split_walk_dirs,
 )
 from training.export import THRESHOLDS  # noqa: E402
-from training.export import main as export_main  # noqa: E402
 from training.metrics import mean_scores  # noqa: E402
 from training.model import StanceDetectorModule, StanceTCN  # noqa: E402
 
+CONFIG = config_path("detector", "tcn.yaml")
 TINY_DATA = dict(val_positions=(0,), crop_s=1.0, warmup_s=0.5, samples_per_epoch=4, batch_size=2)
 
 
@@ -81,28 +87,34 @@ def test_a_few_lightning_steps_train_the_network(toy_data_dir):
     assert 0.0 <= trainer.callback_metrics["val_f1"].item() <= 1.0
 
 
-def test_config_fit_then_export_writes_a_consistent_model_card(toy_data_dir, tmp_path):
+def tiny_fit_args(data_dir, run, *extra: str) -> list[str]:
+    """``fit`` of the shipped config on the toy walks, tiny network, one short epoch."""
+    return [
+        "fit", "--config", str(CONFIG), "--data.data_dir", str(data_dir),
+        "--data.crop_s", "1.0", "--data.warmup_s", "0.5", "--data.samples_per_epoch", "4",
+        "--data.batch_size", "2", "--data.sim.walks", "0", "--model.hidden", "8",
+        "--model.dilations", "[1, 2]", "--trainer.max_epochs", "1",
+        "--trainer.log_every_n_steps", "1",
+        "--trainer.default_root_dir", str(run), "--trainer.logger.init_args.save_dir", str(run),
+        "--trainer.callbacks.init_args.dirpath", str(run), *extra,
+    ]  # fmt: skip
+
+
+IN_PROCESS_CLI = pytest.mark.filterwarnings("ignore:LightningCLI's args parameter")  # pytest argv
+
+
+@IN_PROCESS_CLI
+def test_cli_fit_then_export_writes_a_consistent_model_card(toy_data_dir, tmp_path):
     run = tmp_path / "run"
-    cfg = load_fit_config(
-        "configs/detector/tcn.yaml",
-        [
-            "--data.data_dir", str(toy_data_dir), "--data.val_positions", "[0]",
-            "--data.crop_s", "1.0", "--data.warmup_s", "0.5", "--data.samples_per_epoch", "4",
-            "--data.batch_size", "2", "--model.hidden", "8", "--model.dilations", "[1, 2]",
-            "--trainer.max_epochs", "1", "--trainer.default_root_dir", str(run),
-            "--trainer.logger", "false",
-            "--data.sim", json.dumps({"walks": 1, "val_walks": 1, "presets": ["random"],
-                                      "speeds": ["normal"], "duration_s": 4.0}),
-            "--trainer.callbacks", json.dumps([{
-                "class_path": "lightning.pytorch.callbacks.ModelCheckpoint",
-                "init_args": {"dirpath": str(run), "filename": "best", "monitor": "val_f1",
-                              "mode": "max"},
-            }]),
-        ],
-    )  # fmt: skip
-    fit_from_config(cfg)
+    sim = {"walks": 1, "val_walks": 1, "presets": ["random"], "speeds": ["normal"],
+           "duration_s": 4.0}  # fmt: skip
+    assert training_main(
+        tiny_fit_args(toy_data_dir, run, "--data.val_positions", "[0]",
+                      "--data.sim", json.dumps(sim))
+    ) == 0  # fmt: skip
+    assert (run / "logs" / "version_0" / "config.yaml").is_file()  # saved by LightningCLI
     out = tmp_path / "m.onnx"
-    assert export_main(["--ckpt", str(run / "best.ckpt"), "--out", str(out)]) == 0
+    assert training_main(["export", "--ckpt", str(run / "best.ckpt"), "--out", str(out)]) == 0
     card = json.loads(out.with_suffix(".json").read_text())
     assert card["sha256"] == sha256_file(out)
     assert card["threshold"] in THRESHOLDS
@@ -114,13 +126,51 @@ def test_config_fit_then_export_writes_a_consistent_model_card(toy_data_dir, tmp
     assert det.threshold == card["threshold"]
 
 
-def test_config_overrides_and_errors(tmp_path):
-    cfg = load_fit_config("configs/detector/tcn.yaml", ["--model.hidden", "16"])
-    assert cfg["model"]["hidden"] == 16 and cfg["trainer"]["max_epochs"] > 0
-    with pytest.raises(ConfigError, match="pairs"):
-        load_fit_config("configs/detector/tcn.yaml", ["--model.hidden"])
-    with pytest.raises(ConfigError, match="unknown config section"):
-        fit_from_config({"modle": {}})
+@IN_PROCESS_CLI
+def test_cli_fast_dev_run_and_config_errors(toy_data_dir, tmp_path, capsys):
+    args = tiny_fit_args(toy_data_dir, tmp_path, "--data.val_positions", "[0]")
+    assert training_main([*args, "--trainer.fast_dev_run", "true"]) == 0
+    with pytest.raises(SystemExit):  # jsonargparse rejects a misspelt key
+        training_main([*args, "--model.hiden", "8"])
+    assert "hiden" in capsys.readouterr().err
+
+
+def test_missing_train_extra_is_named(monkeypatch, capsys):
+    monkeypatch.setattr(training_cli, "TRAIN_REQUIREMENTS", ("pdr-no-such-package>=1",))
+    assert training_main(["fit", "--config", str(CONFIG)]) == 2
+    err = capsys.readouterr().err
+    assert "pip install -e '.[train]'" in err and "pdr-no-such-package" in err
+
+
+def test_ddp_ranks_train_on_disjoint_crops():
+    shares = [list(DistributedSamplerWrapper(SeedSampler(8, seed=3), num_replicas=2, rank=r))
+              for r in range(2)]  # fmt: skip
+    assert len(shares[0]) == len(shares[1]) == 4
+    assert sorted(shares[0] + shares[1]) == sorted(SeedSampler(8, seed=3))
+
+
+def test_two_process_ddp_fit_logs_the_single_process_validation_scores(toy_data_dir, tmp_path):
+    """2 CPU processes (gloo), 3 validation walks: uneven shares, one walk scored twice."""
+    run = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    args = tiny_fit_args(
+        toy_data_dir, run, "--data.val_positions", "[0, 1, 2]", "--trainer.accelerator", "cpu",
+        "--trainer.devices", "2", "--trainer.strategy", "ddp",
+    )  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", "training", *args], cwd=tmp_path, env=env, capture_output=True,
+        text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    logged = list(csv.DictReader((run / "logs" / "version_0" / "metrics.csv").open()))
+    ddp_f1 = [float(r["val_f1"]) for r in logged if r["val_f1"]]
+    assert len(ddp_f1) == 1
+    module = StanceDetectorModule.load_from_checkpoint(run / "best.ckpt", map_location="cpu")
+    dm = StanceDataModule(data_dir=str(toy_data_dir), **{**TINY_DATA, "val_positions": (0, 1, 2)})
+    trainer = L.Trainer(accelerator="cpu", devices=1, logger=False, enable_progress_bar=False,
+                        enable_model_summary=False)  # fmt: skip
+    (single,) = trainer.validate(module, dm, verbose=False)
+    assert ddp_f1[0] == pytest.approx(single["val_f1"], rel=1e-6)
 
 
 def test_mean_scores_average_over_walks_and_skip_missing_timing():
