@@ -1,0 +1,458 @@
+"""Batched solve of symmetric positive definite block-tridiagonal systems ``H x = g``.
+
+The Gauss-Newton / Levenberg-Marquardt normal matrix of the smoother couples only consecutive
+nodes, so ``H`` (``N`` nodes of ``n`` tangent dimensions each) is given by its blocks alone:
+
+* ``diag: (B, N, n, n)``, ``diag[b, k] = H[k, k]`` (symmetric positive definite);
+* ``sub: (B, N-1, n, n)``, ``sub[b, k] = H[k+1, k]``, so ``H[k, k+1] = sub[b, k]ᵀ``;
+* ``rhs: (B, N, n)``.
+
+No dense ``(N n) × (N n)`` matrix is formed. The default method is block cyclic reduction
+(odd-even elimination, [Heller 1976; Golub & Van Loan, Matrix Computations, §4.5.4]): the odd
+nodes of a level are mutually uncoupled, so they are eliminated all at once by a batched Cholesky
+of their diagonal blocks, and the Schur complement onto the even nodes is again block-tridiagonal
+with half the nodes. After ``⌈log₂ N⌉`` levels one block remains. This is a block Cholesky
+factorization of ``H`` in a nested-dissection order: every step is one batched torch operation
+over all blocks of a level (no Python loop over nodes), and ``H`` is positive definite if and
+only if every level's Cholesky succeeds (Sylvester's law of inertia), which gives the per-walk
+failure flag. The work is about twice that of the sequential block Thomas recursion, the
+sequential depth ``O(log N)`` instead of ``O(N)``.
+
+Per level, odd node ``i`` with even neighbours ``i-1`` and ``i+1``: ``Rᵢᵀ Rᵢ = H[i, i]`` (``Rᵢ``
+upper triangular), ``Pᵢ = H[i-1, i] Rᵢ⁻¹`` and ``Qᵢ = H[i+1, i] Rᵢ⁻¹``; the reduced system is
+``H'[j, j] = H[j, j] - P_{j+1} P_{j+1}ᵀ - Q_{j-1} Q_{j-1}ᵀ``, ``H'[j+2, j] = -Q_{j+1} P_{j+1}ᵀ``,
+``g'_j = g_j - P_{j+1} w_{j+1} - Q_{j-1} w_{j-1}`` with ``wᵢ = Rᵢ⁻ᵀ gᵢ``, and the back
+substitution is ``xᵢ = Rᵢ⁻¹ (wᵢ - Pᵢᵀ x_{i-1} - Qᵢᵀ x_{i+1})``.
+
+The sequential method ``"seq"`` is the block Thomas recursion (block Cholesky in the natural
+order): ``R_0ᵀ R_0 = H[0, 0]``, ``E_k = H[k+1, k] R_k⁻¹``,
+``R_{k+1}ᵀ R_{k+1} = H[k+1, k+1] - E_k E_kᵀ``.
+It has half the work of cyclic reduction but a Python loop over the ``N`` nodes, each step
+batched over the walks only. Measured on a 2-core CPU, one thread, n = 42, N = 2,000 (factor
+and solve, µs per node): B = 1: cr 76, seq 99; B = 4: cr 85, seq 63; B = 32: cr 91, seq 53;
+n = 210: seq 1,430, cr 3,270 at B = 1. So on CPU "seq" is the faster one from about 4 walks
+per batch or for large n; "cr" is the choice for one walk and for GPUs (``O(log N)`` depth).
+
+Padded nodes (``H[k, k] = I``, no coupling, ``g_k = 0``) need no mask: they solve to zero.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+
+Tensor = torch.Tensor
+
+# Blocks (walks × even nodes) per piece of a reduction level on CPU (see _reduce_level); on GPUs
+# a level is one piece. Measured on a 2-core AVX-512 CPU, n = 42, B = 1, N = 16,000 (factor and
+# solve): 16 and 256 are 10 % slower than 64, a whole level at once is 1.5 times slower.
+_CPU_PIECE_BLOCKS = 64
+
+
+@dataclass(frozen=True)
+class _Level:
+    """One level of cyclic reduction: factors of its eliminated (odd) nodes ``i``.
+
+    ``Pᵢ`` and ``Qᵢ`` are not stored: the solve applies ``H[i, i]⁻¹`` and the coupling blocks
+    instead, which halves the factor's memory (and on CPU the cost of touching fresh pages).
+
+    Attributes:
+        r: ``(B, m_odd, n, n)`` upper Cholesky factors ``Rᵢ`` of the odd diagonal blocks.
+        sub: ``(B, m-1, n, n)`` the level's sub-diagonal blocks (level 0: the caller's ``sub``).
+
+    """
+
+    r: Tensor
+    sub: Tensor
+
+    def couplings(self) -> tuple[Tensor, Tensor]:
+        """``P: (B, m_odd, n, n)`` and ``Q: (B, m_even - 1, n, n)`` of the module docstring."""
+        s = self.sub
+        q_count = s[:, 1::2].shape[1]
+        return _right_tri(s[:, 0::2].mT, self.r), _right_tri(s[:, 1::2], self.r[:, :q_count])
+
+
+def _cholesky(a: Tensor) -> tuple[Tensor, Tensor]:
+    """Batched upper Cholesky factor ``R`` (``Rᵀ R = a``) of ``a (B, m, n, n)``.
+
+    Returns:
+        ``(r, ok)``: the factors ``(B, m, n, n)`` and ``ok: (B,)``, False for a walk with any
+        failed (not positive definite or non-finite) block. A failed walk's factors are garbage
+        (maybe NaN) that stays in that walk (every operation is batched per walk); the results
+        are masked by ``ok`` at the end, so the loop needs no data-dependent branch or sync.
+
+    """
+    # The upper factor of a row-major matrix is LAPACK's column-major lower one: no transposed
+    # copies, twice as fast on CPU as upper=False.
+    r, info = torch.linalg.cholesky_ex(a, upper=True)
+    # Every entry of R enters a later diagonal one (r_jj² = a_jj - Σ_i r_ij²), so non-finite
+    # input (or coupling blocks that went into a) shows on the diagonal: checking it is enough.
+    bad = (info != 0) | ~torch.isfinite(r.diagonal(dim1=-2, dim2=-1).sum(-1))
+    return r, ~bad.any(-1)
+
+
+def _tri(r: Tensor, b: Tensor, transpose: bool = False) -> Tensor:
+    """``R⁻¹ b`` (or ``R⁻ᵀ b`` with ``transpose``) for upper triangular ``R``, ``b (..., n, k)``."""
+    if transpose:
+        return torch.linalg.solve_triangular(r.mT, b, upper=False)
+    return torch.linalg.solve_triangular(r, b, upper=True)
+
+
+def _right_tri(a: Tensor, r: Tensor) -> Tensor:
+    """``a R⁻¹`` for upper triangular ``R``."""
+    return torch.linalg.solve_triangular(r, a, upper=True, left=False)
+
+
+def _congruence_inverse(r: Tensor, inner: Tensor) -> Tensor:
+    """``R⁻¹ inner R⁻ᵀ`` for symmetric ``inner``, as ``R⁻¹ (R⁻¹ inner)ᵀ``: two triangular solves."""
+    return _tri(r, _tri(r, inner).mT)
+
+
+def _check_shapes(diag: Tensor, sub: Tensor) -> tuple[int, int]:
+    """``(B, N)`` of matching ``diag (B, N, n, n)`` and ``sub (B, N-1, n, n)``."""
+    b, num, n = diag.shape[:3]
+    if diag.shape != (b, num, n, n) or sub.shape != (b, num - 1, n, n):
+        raise ValueError(f"shapes diag {tuple(diag.shape)}, sub {tuple(sub.shape)} do not match")
+    return b, num
+
+
+@dataclass(frozen=True)
+class BlockTriFactor(ABC):
+    """Cholesky factorization of an SPD block-tridiagonal matrix ``H``.
+
+    Build it with :func:`blocktri_cholesky`; reuse it for several right-hand sides. The
+    cyclic-reduction factor keeps a reference to the caller's ``sub`` (not a copy): do not change
+    that tensor in place while the factor is in use.
+
+    Attributes:
+        ok: ``(B,)`` bool, False for a walk whose matrix is not (numerically) positive definite or
+            holds non-finite values. Such a walk's solution and inverse blocks are returned as
+            zeros (never NaN); the caller should mark it failed (e.g. raise the LM damping).
+
+    """
+
+    ok: Tensor
+
+    def solve(self, rhs: Tensor) -> Tensor:
+        """Solve ``H x = rhs``.
+
+        Args:
+            rhs: ``(B, N, n)``.
+
+        Returns:
+            ``x: (B, N, n)``, zeros for the walks with ``ok`` False.
+
+        """
+        x = self._solve(rhs.unsqueeze(-1)).squeeze(-1)
+        return torch.where(self.ok[:, None, None], x, torch.zeros_like(x))
+
+    def inverse_blocks(self) -> tuple[Tensor, Tensor]:
+        """Diagonal and sub-diagonal blocks of ``Σ = H⁻¹`` by selected inversion, ``O(N)`` work.
+
+        Returns:
+            ``(diag, sub)``: ``(B, N, n, n)`` blocks ``Σ[k, k]`` (the marginal covariances) and
+            ``(B, N-1, n, n)`` blocks ``Σ[k+1, k]``; zeros for walks with ``ok`` False.
+
+        """
+        diag, sub = self._inverse_blocks()
+        failed = ~self.ok[:, None, None, None]
+        return diag.masked_fill_(failed, 0.0), sub.masked_fill_(failed, 0.0)
+
+    def inverse_diag(self) -> Tensor:
+        """Diagonal blocks ``Σ[k, k]`` of ``H⁻¹``, ``(B, N, n, n)`` (see :meth:`inverse_blocks`).
+
+        Only their diagonals (the marginal variances) would not be cheaper: every recursion
+        step needs the full blocks of its neighbours.
+        """
+        return self.inverse_blocks()[0]
+
+    @abstractmethod
+    def _solve(self, g: Tensor) -> Tensor:
+        """``H⁻¹ g`` for ``g: (B, N, n, r)``, not masked by ``ok``."""
+
+    @abstractmethod
+    def _inverse_blocks(self) -> tuple[Tensor, Tensor]:
+        """Diagonal and sub-diagonal blocks of ``H⁻¹`` as fresh tensors, not masked by ``ok``."""
+
+
+@dataclass(frozen=True)
+class CyclicReductionFactor(BlockTriFactor):
+    """Factor by block cyclic reduction (see the module docstring).
+
+    Attributes:
+        levels: the eliminated nodes of each reduction level, finest first.
+        root: ``(B, 1, n, n)`` upper Cholesky factor of the last remaining block.
+
+    """
+
+    levels: tuple[_Level, ...]
+    root: Tensor
+
+    def _solve(self, g: Tensor) -> Tensor:
+        return self._solve_level(g, 0)
+
+    def _solve_level(self, g: Tensor, depth: int) -> Tensor:
+        """Recursive solve of level ``depth`` for right-hand sides ``g (B, m, n, k)``."""
+        if depth == len(self.levels):
+            return torch.cholesky_solve(g, self.root, upper=True)
+        lev = self.levels[depth]
+        # g'_j = g_j - H[j, j+1] zⱼ₊₁ - H[j, j-1] zⱼ₋₁ with zᵢ = H[i, i]⁻¹ gᵢ, and
+        # xᵢ = H[i, i]⁻¹ (gᵢ - H[i, i-1] x_{i-1} - H[i, i+1] x_{i+1}). The products run over all
+        # of the contiguous sub (zeros on the other nodes): strided halves of it would be copied.
+        sub, r = lev.sub, lev.r
+        g_odd = g[:, 1::2]
+        v = torch.zeros_like(g)
+        v[:, 1::2] = _tri(r, _tri(r, g_odd, transpose=True))
+        g_even = g[:, 0::2].clone()
+        g_even[:, : g_odd.shape[1]] -= (sub.mT @ v[:, 1:])[:, 0::2]
+        g_even[:, 1:] -= (sub @ v[:, :-1])[:, 1::2]
+        v.zero_()
+        v[:, 0::2] = self._solve_level(g_even, depth + 1)
+        t = g_odd - (sub @ v[:, :-1])[:, 0::2]
+        t[:, : g_even.shape[1] - 1] -= (sub.mT @ v[:, 1:])[:, 1::2]
+        v[:, 1::2] = _tri(r, _tri(r, t, transpose=True))
+        return v
+
+    def _inverse_blocks(self) -> tuple[Tensor, Tensor]:
+        # Level by level from the root: with Σ known on the even nodes (see _invert_level).
+        inv_root = torch.cholesky_inverse(self.root, upper=True)
+        diag, sub = inv_root, inv_root[:, :0]
+        for lev in reversed(self.levels):
+            diag, sub = _invert_level(lev, diag, sub)
+        return diag, sub
+
+
+def _invert_level(lev: _Level, s_even: Tensor, r_even: Tensor) -> tuple[Tensor, Tensor]:
+    """Extend ``Σ = H⁻¹`` from the even nodes of a level (diag ``s_even``, sub ``r_even``) to all.
+
+    For odd ``i``: ``Σ[i, i-1] = -Rᵢ⁻¹ (Pᵢᵀ Σ[i-1, i-1] + Qᵢᵀ Σ[i+1, i-1])``,
+    ``Σ[i, i+1] = -Rᵢ⁻¹ (Pᵢᵀ Σ[i-1, i+1] + Qᵢᵀ Σ[i+1, i+1])`` and
+    ``Σ[i, i] = Rᵢ⁻¹ (I + [Pᵢ Qᵢ]ᵀ Σ_nbr [Pᵢ Qᵢ]) Rᵢ⁻ᵀ`` (``Σ_nbr`` the 2×2 block of the two
+    neighbours), i.e. ``Σ_oo = H_oo⁻¹ + H_oo⁻¹ H_oe Σ_ee H_eo H_oo⁻¹``.
+    """
+    p, q = lev.couplings()
+    m_o, m_q = p.shape[1], q.shape[1]
+    pt, qt = p.mT, q.mT
+    g_left = pt @ s_even[:, :m_o]
+    g_left[:, :m_q] += qt @ r_even
+    g_right = qt @ s_even[:, 1:] + pt[:, :m_q] @ r_even.mT
+    eye = torch.eye(lev.r.shape[-1], dtype=lev.r.dtype, device=lev.r.device)
+    inner = eye + pt @ g_left.mT
+    inner[:, :m_q] += qt @ g_right.mT
+    b, m_e, n = s_even.shape[:3]
+    diag = s_even.new_empty(b, m_e + m_o, n, n)
+    diag[:, 0::2] = s_even
+    diag[:, 1::2] = _congruence_inverse(lev.r, 0.5 * (inner + inner.mT))
+    sub = s_even.new_empty(b, m_e + m_o - 1, n, n)
+    sub[:, 0::2] = -_tri(lev.r, g_left)  # Σ[i, i-1]
+    sub[:, 1::2] = -_tri(lev.r[:, :m_q], g_right).mT  # Σ[i+1, i] = Σ[i, i+1]ᵀ
+    return diag, sub
+
+
+def _reduce_level(d: Tensor, s: Tensor, chunk: int) -> tuple[_Level, Tensor, Tensor, Tensor]:
+    """Eliminate the odd nodes of one level; returns the level, the reduced blocks and ``ok``.
+
+    The level is processed in pieces of ``chunk`` even nodes so that each piece's blocks stay in
+    the CPU cache across the half-dozen batched operations on them (a level at once streams
+    every block through memory once per operation: 1.5 times slower at 16,000 nodes).
+    """
+    b, m, n = d.shape[:3]
+    m_e, m_o = (m + 1) // 2, m // 2
+    m_q = m_e - 1
+    # Column-major like the LAPACK results stored in it: a plain copy, no transposes.
+    r = d.new_empty(b, m_o, n, n).mT
+    d_next = d.new_empty(b, m_e, n, n)
+    s_next = d.new_empty(b, m_q, n, n)
+    ok = torch.ones(b, dtype=torch.bool, device=d.device)
+    carry = None  # Q_{lo-1} Q_{lo-1}ᵀ of the previous piece's last odd node, for even node lo
+    for lo in range(0, m_e, chunk):
+        hi = min(lo + chunk, m_e)
+        o_hi, q_hi = min(hi, m_o), min(hi, m_q)
+        r_p, ok_piece = _cholesky(d[:, 2 * lo + 1 : 2 * o_hi : 2])
+        ok = ok & ok_piece
+        r[:, lo:o_hi] = r_p
+        p_p = _right_tri(s[:, 2 * lo : 2 * o_hi : 2].mT, r_p)
+        q_p = _right_tri(s[:, 2 * lo + 1 : 2 * q_hi : 2], r_p[:, : q_hi - lo])
+        torch.matmul(q_p, p_p[:, : q_hi - lo].mT, out=s_next[:, lo:q_hi]).neg_()
+        # Even node t loses P_t P_tᵀ from odd t and Q_{t-1} Q_{t-1}ᵀ from odd t-1.
+        qq = q_p @ q_p.mT
+        inside = min(q_hi, hi - 1) - lo
+        d_p = d_next[:, lo:hi]
+        d_p.copy_(d[:, 2 * lo : 2 * hi : 2])
+        d_p[:, : o_hi - lo] -= p_p @ p_p.mT
+        d_p[:, 1 : 1 + inside] -= qq[:, :inside]
+        if carry is not None:
+            d_p[:, 0] -= carry
+        carry = qq[:, inside] if q_hi == hi else None
+    return _Level(r, s), d_next, s_next, ok
+
+
+def cyclic_reduction_cholesky(
+    diag: Tensor, sub: Tensor, chunk: int | None = None
+) -> CyclicReductionFactor:
+    """Factor ``H`` by block cyclic reduction, ``⌈log₂ N⌉`` levels of batched operations.
+
+    Args:
+        diag: ``(B, N, n, n)`` diagonal blocks ``H[k, k]``, symmetric (only the upper triangle
+            is read).
+        sub: ``(B, N-1, n, n)`` sub-diagonal blocks ``H[k+1, k]``.
+        chunk: even nodes per piece of a reduction level (a CPU cache blocking; the result does
+            not depend on it); None: ``max(1, 64 // B)`` on CPU, a whole level elsewhere.
+
+    Returns:
+        The factor.
+
+    """
+    b, num = _check_shapes(diag, sub)
+    if chunk is None:
+        chunk = max(1, _CPU_PIECE_BLOCKS // b) if diag.device.type == "cpu" else num
+    ok = torch.ones(b, dtype=torch.bool, device=diag.device)
+    levels = []
+    d, s = diag, sub
+    while d.shape[1] > 1:
+        level, d, s, ok_level = _reduce_level(d, s, chunk)
+        levels.append(level)
+        ok = ok & ok_level
+    root, ok_root = _cholesky(d)
+    return CyclicReductionFactor(ok & ok_root, tuple(levels), root)
+
+
+@dataclass(frozen=True)
+class SequentialFactor(BlockTriFactor):
+    """Factor by the block Thomas recursion (see the module docstring).
+
+    Attributes:
+        r: ``(B, N, n, n)`` upper Cholesky factors ``R_k`` of the Schur complements.
+        e: ``(B, N-1, n, n)`` ``E_k = H[k+1, k] R_k⁻¹``.
+
+    """
+
+    r: Tensor
+    e: Tensor
+
+    def _solve(self, g: Tensor) -> Tensor:
+        r, e = self.r, self.e
+        y = torch.empty_like(g)
+        y[:, 0] = _tri(r[:, 0], g[:, 0], transpose=True)
+        for k in range(1, g.shape[1]):
+            y_k = torch.baddbmm(g[:, k], e[:, k - 1], y[:, k - 1], alpha=-1.0)
+            y[:, k] = _tri(r[:, k], y_k, transpose=True)
+        x = torch.empty_like(g)
+        x[:, -1] = _tri(r[:, -1], y[:, -1])
+        for k in range(g.shape[1] - 2, -1, -1):
+            x[:, k] = _tri(r[:, k], torch.baddbmm(y[:, k], e[:, k].mT, x[:, k + 1], alpha=-1.0))
+        return x
+
+    def _inverse_blocks(self) -> tuple[Tensor, Tensor]:
+        # Takahashi's backward recursion with M_k = H[k+1, k] S_k⁻¹ = E_k R_k⁻ᵀ:
+        # Σ[k+1, k] = -Σ[k+1, k+1] M_k, Σ[k, k] = R_k⁻¹ (I + E_kᵀ Σ[k+1, k+1] E_k) R_k⁻ᵀ.
+        r, e = self.r, self.e
+        eye = torch.eye(r.shape[-1], dtype=r.dtype, device=r.device)
+        diag = torch.empty_like(r)
+        sub = torch.empty_like(e)
+        diag[:, -1] = _congruence_inverse(r[:, -1], eye)
+        for k in range(r.shape[1] - 2, -1, -1):
+            es = e[:, k].mT @ diag[:, k + 1]
+            sub[:, k] = -_tri(r[:, k], es).mT
+            inner = eye + es @ e[:, k]
+            diag[:, k] = _congruence_inverse(r[:, k], 0.5 * (inner + inner.mT))
+        return diag, sub
+
+
+def sequential_cholesky(diag: Tensor, sub: Tensor) -> SequentialFactor:
+    """Factor ``H`` by the block Thomas recursion: a Python loop over nodes, batched over walks.
+
+    Args:
+        diag: ``(B, N, n, n)`` diagonal blocks ``H[k, k]``, symmetric (only the upper triangle
+            is read).
+        sub: ``(B, N-1, n, n)`` sub-diagonal blocks ``H[k+1, k]``.
+
+    Returns:
+        The factor.
+
+    """
+    b, num = _check_shapes(diag, sub)
+    r = torch.empty_like(diag)
+    e = torch.empty_like(sub)
+    info = torch.empty(b, num, dtype=torch.int32, device=diag.device)
+    schur = diag[:, 0]
+    for k in range(num):  # few operations per step: the per-call overhead dominates at B = 1
+        r_k, info[:, k] = torch.linalg.cholesky_ex(schur, upper=True)
+        r[:, k] = r_k
+        if k + 1 < num:
+            e_k = _right_tri(sub[:, k], r_k)
+            e[:, k] = e_k
+            schur = torch.baddbmm(diag[:, k + 1], e_k, e_k.mT, alpha=-1.0)
+    # As in _cholesky: a failure shows in info or on the diagonal; garbage stays in its walk.
+    finite = torch.isfinite(r.diagonal(dim1=-2, dim2=-1).sum((-1, -2)))
+    return SequentialFactor((info == 0).all(-1) & finite, r, e)
+
+
+Method = Literal["cr", "seq"]
+
+_FACTORIZERS: dict[str, Callable[[Tensor, Tensor], BlockTriFactor]] = {
+    "cr": cyclic_reduction_cholesky,
+    "seq": sequential_cholesky,
+}
+
+
+def blocktri_cholesky(diag: Tensor, sub: Tensor, method: Method = "cr") -> BlockTriFactor:
+    """Factor the SPD block-tridiagonal matrix ``H``.
+
+    Args:
+        diag: ``(B, N, n, n)`` diagonal blocks ``H[k, k]``, symmetric (only the upper triangle
+            is read).
+        sub: ``(B, N-1, n, n)`` sub-diagonal blocks ``H[k+1, k]``.
+        method: ``"cr"`` block cyclic reduction (``O(log N)`` sequential depth; the choice for
+            GPUs and for one walk), ``"seq"`` the block Thomas recursion (half the work, ``N``
+            sequential steps; faster on CPU from about 4 walks per batch or for n ≳ 100).
+
+    Returns:
+        The factor; ``factor.ok: (B,)`` tells which walks' matrices were positive definite.
+
+    """
+    return _FACTORIZERS[method](diag, sub)
+
+
+def blocktri_solve(
+    diag: Tensor, sub: Tensor, rhs: Tensor, method: Method = "cr"
+) -> tuple[Tensor, Tensor]:
+    """Solve ``H x = rhs`` for an SPD block-tridiagonal ``H`` (see :func:`blocktri_cholesky`).
+
+    Args:
+        diag: ``(B, N, n, n)`` diagonal blocks.
+        sub: ``(B, N-1, n, n)`` sub-diagonal blocks ``H[k+1, k]``.
+        rhs: ``(B, N, n)``.
+        method: see :func:`blocktri_cholesky`.
+
+    Returns:
+        ``(x, ok)``: ``x: (B, N, n)`` (zeros where not ok) and ``ok: (B,)`` bool.
+
+    """
+    factor = blocktri_cholesky(diag, sub, method)
+    return factor.solve(rhs), factor.ok
+
+
+def blocktri_inverse_diag(
+    diag: Tensor, sub: Tensor, method: Method = "cr"
+) -> tuple[Tensor, Tensor]:
+    """Diagonal blocks of ``H⁻¹`` (marginal covariances), ``O(N)``.
+
+    On CPU the sequential method is the faster one here even for one walk (n = 42, N = 4,096,
+    factor excluded: cr 147, seq 90 µs per node).
+
+    Args:
+        diag: ``(B, N, n, n)`` diagonal blocks.
+        sub: ``(B, N-1, n, n)`` sub-diagonal blocks ``H[k+1, k]``.
+        method: see :func:`blocktri_cholesky`.
+
+    Returns:
+        ``(cov, ok)``: ``cov: (B, N, n, n)`` (zeros where not ok) and ``ok: (B,)`` bool.
+
+    """
+    factor = blocktri_cholesky(diag, sub, method)
+    return factor.inverse_diag(), factor.ok
