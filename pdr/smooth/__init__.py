@@ -1,0 +1,34 @@
+"""The MAP smoother of Kortier et al., in torch.
+
+The whole walk is one weighted nonlinear least-squares
+problem over every sample's body state and every sensor's biases, solved by Levenberg-Marquardt
+on the block-tridiagonal normal equations (Jacobians by ``torch.func``), batched over walks.
+
+Layout: :mod:`~pdr.smooth.state` (state, tangent layout, ⊕), :mod:`~pdr.smooth.factors`
+(residuals), :mod:`~pdr.smooth.problem` (Jacobians, assembly), :mod:`~pdr.smooth.blocktri`
+(linear algebra), :mod:`~pdr.smooth.solver` (LM), :mod:`~pdr.smooth.uncertainty` (marginals),
+:mod:`~pdr.smooth.api` (walks in, trajectories out).
+"""
+
+from pdr.smooth.api import (
+    SmootherOutput,
+    SmoothResult,
+    initial_state,
+    smooth,
+    smooth_batch,
+)
+from pdr.smooth.config import SmootherConfig
+from pdr.smooth.solver import IterationInfo, Status
+from pdr.smooth.state import SmootherState
+
+__all__ = [
+    "IterationInfo",
+    "SmoothResult",
+    "SmootherConfig",
+    "SmootherOutput",
+    "SmootherState",
+    "Status",
+    "initial_state",
+    "smooth",
+    "smooth_batch",
+]

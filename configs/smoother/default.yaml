@@ -1,0 +1,41 @@
+# Smoother settings (pdr.smooth.config.SmootherConfig); every key is documented there.
+# sigma_*: standard deviation of one sample; density_*: continuous-time density (unit·√s),
+# scaled with each sample period as pdr/smooth/factors.py states. Unknown keys are an error.
+gravity: 9.81          # m/s², |g_L|; a walk's meta.json "gravity" wins
+weak_ratio: 0.1        # a bias whose marginal std exceeds this fraction of its prior std is weak
+sensors:
+  sigma_gyr: 0.0025        # rad/s per sample (MPU-9250 class at 200 Hz: 0.01 °/s/√Hz · √200)
+  sigma_acc: 0.042         # m/s² per sample (300 µg/√Hz · √200)
+  density_bias_gyr: 3.0e-4 # rad/s/√s, gyro bias random walk (eq 5)
+  density_bias_acc: 3.0e-3 # m/s²/√s, accelerometer bias random walk (eq 8)
+dynamics:                  # section IV-D
+  density_p: 0.01          # m/s²·√s, acceleration noise of the position equation
+  density_v: 0.01          # m/s²·√s, acceleration noise of the velocity equation
+  density_a: 100.0         # m/s³·√s, jerk (acceleration random walk)
+  density_q: 0.01          # rad/s²·√s, angular-acceleration noise of the orientation equation
+  density_omega: 0.01      # rad/s²·√s, angular-acceleration noise of the angular-rate equation
+  density_alpha: 1000.0    # rad/s³·√s, angular jerk (angular-acceleration random walk)
+stance:                    # pseudo-measurements at stance samples, eqs 9-11
+  sigma_velocity: 0.003    # m/s
+  sigma_angular_rate: 0.003 # rad/s
+  sigma_height: 0.01       # m
+  height: zero             # zero (flat floor) | equal (constant within each stance) | off
+prior:                     # first state (gauge) and weak priors on the first biases (around 0)
+  sigma_position: 1.0e-4   # m
+  sigma_yaw: 1.0e-4        # rad
+  sigma_tilt: 0.1          # rad, around the initial guess's roll/pitch (from gravity)
+  sigma_bias_gyr: 0.01745  # rad/s (1 °/s)
+  sigma_bias_acc: 0.5      # m/s²
+robust:
+  loss: none               # none | huber | cauchy (gyro and accelerometer blocks)
+  scale: 3.0               # whitened units
+solver:                    # Levenberg-Marquardt, rules in pdr/smooth/solver.py
+  max_iterations: 30
+  ftol: 1.0e-10
+  xtol: 1.0e-10
+  gtol: 1.0e-8
+  damping: marquardt       # marquardt (D = diag H) | identity
+  initial_damping: 1.0e-16
+  max_damping: 1.0e+12
+  min_diagonal: 1.0e-6
+  chunk_nodes: 200000      # rows per torch.func Jacobian evaluation (memory bound)

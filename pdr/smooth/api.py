@@ -1,0 +1,272 @@
+"""Walks in, smoothed trajectories out: the public entry points of the smoother.
+
+:func:`smooth_batch` works on a padded :class:`~pdr.data.walk.WalkBatch` (tensors, any device);
+:func:`smooth` takes a list of :class:`~pdr.data.walk.Walk` and returns one
+:class:`SmoothResult` per walk with a :class:`~pdr.data.trajectory.Trajectory`.
+
+Initial guess: the ZUPT-aided EKF (:func:`pdr.ekf.run_ekf`) with the same stance mask; its
+body-frame biases are mapped into every sensor frame (``b_S,i = R_SB,i b_B``), α_B is the finite
+difference of its ω_B, and the whole guess is shifted and turned about L's z axis so that it
+starts at p = 0 with zero heading (the gauge fixed by the prior).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from pdr.data.trajectory import Trajectory
+from pdr.data.walk import Walk, WalkBatch, to_batch
+from pdr.ekf import run_ekf
+from pdr.errors import PdrError
+from pdr.geometry.quaternion import quat_mul, quat_rotate, quat_yaw, so3_exp
+from pdr.smooth.config import SmootherConfig
+from pdr.smooth.problem import build_problem
+from pdr.smooth.solver import IterationInfo, Status, levenberg_marquardt
+from pdr.smooth.state import SmootherState
+from pdr.smooth.uncertainty import Marginals, determination, marginals
+
+Tensor = torch.Tensor
+
+
+@dataclass
+class SmootherOutput:
+    """Batch-level result of :func:`smooth_batch`.
+
+    Attributes:
+        state: the estimate ``(B, N, ...)`` (padded nodes hold arbitrary values).
+        status: per walk; reason: which stopping rule ended it.
+        iterations: per walk.
+        cost_history: per walk, cost at the start and after every accepted step.
+        timings: seconds (``residuals_jacobians``, ``assembly``, ``linear_solve``,
+            ``uncertainty``, ``total``), for the whole batch.
+        std: marginal standard deviations.
+        bias_ratio: ``{"b_g": (B, K, 3), "b_a": (B, K, 3)}`` median marginal std over prior std.
+        weak: same keys, bool: weakly determined biases (ratio > ``weak_ratio``).
+    """
+
+    state: SmootherState
+    status: list[Status]
+    reason: list[str]
+    iterations: list[int]
+    cost_history: list[list[float]]
+    timings: dict[str, float]
+    std: Marginals
+    bias_ratio: dict[str, Tensor]
+    weak: dict[str, Tensor]
+
+
+@dataclass
+class SmoothResult:
+    """Result for one walk.
+
+    Attributes:
+        trajectory: the estimate with ``std_*`` columns.
+        status, reason, iterations, cost_history: see :class:`SmootherOutput`.
+        timings: of the whole batch the walk was solved in.
+        determined: per bias, the ratio of its marginal std to its prior std and which
+            (``"ba1_x"``, …) are weakly determined.
+    """
+
+    trajectory: Trajectory
+    status: Status
+    reason: str
+    iterations: int
+    cost_history: list[float]
+    timings: dict[str, float]
+    determined: dict
+
+
+def _sub_batch(batch: WalkBatch, i: int) -> WalkBatch:
+    """Walk ``i`` of a batch as a batch of one (shared geometry kept)."""
+
+    def one(x):
+        return x if x is None else x[i : i + 1]
+
+    return dataclasses.replace(
+        batch, t=one(batch.t), gyr=one(batch.gyr), acc=one(batch.acc), mask=one(batch.mask),
+        lengths=one(batch.lengths), stance=one(batch.stance),
+    )  # fmt: skip
+
+
+def initial_state(batch: WalkBatch, stance: Tensor, gravity: Tensor) -> SmootherState:
+    """The EKF's estimate as the smoother's initial state (see the module docstring).
+
+    Args:
+        batch: the walks.
+        stance: ``(B, N)`` bool.
+        gravity: ``(B,)`` m/s².
+    """
+    g = gravity.tolist()
+    if len(set(g)) == 1:
+        results = [run_ekf(batch, stance, gravity=g[0])]
+    else:
+        results = [run_ekf(_sub_batch(batch, i), stance[i : i + 1], gravity=g[i])
+                   for i in range(len(g))]  # fmt: skip
+    cat = {name: torch.cat([getattr(r, name) for r in results]).to(batch.t)
+           for name in ("p_l", "v_l", "a_l", "q_lb", "omega_b", "b_g", "b_a")}  # fmt: skip
+    dt = batch.t[:, 1:] - batch.t[:, :-1]
+    pair = batch.mask[:, 1:] & batch.mask[:, :-1]
+    domega = cat["omega_b"][:, 1:] - cat["omega_b"][:, :-1]
+    alpha = torch.where(pair[..., None], domega / torch.where(pair, dt, 1.0)[..., None], 0.0)
+    alpha = torch.cat([alpha, torch.zeros_like(alpha[:, :1])], dim=1)
+    r_sb = batch.r_sb
+    state = SmootherState(
+        p_l=cat["p_l"], v_l=cat["v_l"], a_l=cat["a_l"], q_lb=cat["q_lb"],
+        omega_b=cat["omega_b"], alpha_b=alpha,
+        b_g=torch.einsum("kij,btj->btki", r_sb, cat["b_g"]),
+        b_a=torch.einsum("kij,btj->btki", r_sb, cat["b_a"]),
+    )  # fmt: skip
+    return align_gauge(state)
+
+
+def align_gauge(state: SmootherState) -> SmootherState:
+    """Shift and turn a state about L's z axis so that it starts at p = 0 with zero heading."""
+    yaw0 = quat_yaw(state.q_lb[:, 0])
+    phi = torch.zeros(yaw0.shape[0], 3, dtype=yaw0.dtype, device=yaw0.device)
+    phi[:, 2] = -yaw0
+    qz = so3_exp(phi)[:, None]
+
+    def turn(v: Tensor) -> Tensor:
+        return quat_rotate(qz.expand(*v.shape[:-1], 4), v)
+
+    return dataclasses.replace(
+        state, p_l=turn(state.p_l - state.p_l[:, :1]), v_l=turn(state.v_l), a_l=turn(state.a_l),
+        q_lb=quat_mul(qz.expand_as(state.q_lb), state.q_lb),
+    )  # fmt: skip
+
+
+def smooth_batch(
+    batch: WalkBatch,
+    stance: Tensor,
+    config: SmootherConfig | None = None,
+    *,
+    gravity: Tensor | None = None,
+    initial: SmootherState | None = None,
+    callback: Callable[[IterationInfo], None] | None = None,
+) -> SmootherOutput:
+    """Smooth B walks at once on the batch's device and dtype.
+
+    Args:
+        batch: the walks, padded.
+        stance: ``(B, N)`` stance weight in [0, 1] (a 0/1 mask, or probabilities for soft
+            pseudo-measurements).
+        config: settings; None = defaults.
+        gravity: ``(B,)`` m/s²; None = ``config.gravity`` for every walk.
+        initial: the initial state; None = the EKF's (:func:`initial_state`). Its first sample's
+            roll and pitch are the orientation prior's reference (heading 0).
+        callback: called after every LM iteration.
+    """
+    cfg = config or SmootherConfig()
+    b = batch.t.shape[0]
+    if gravity is None:
+        gravity = torch.full((b,), cfg.gravity, dtype=batch.t.dtype, device=batch.t.device)
+    stance = stance.to(batch.t) * batch.mask
+    x0 = initial if initial is not None else initial_state(batch, stance > 0.5, gravity)
+    q_ref = align_gauge(x0).q_lb[:, 0]
+    problem = build_problem(batch, stance, gravity, q_ref, cfg)
+    res = levenberg_marquardt(problem, x0, cfg.solver, callback)
+    start = time.perf_counter()
+    std = marginals(res.linearization, res.state)
+    ratio, weak = {}, {}
+    for name, sigma, s in (("b_g", cfg.prior.sigma_bias_gyr, std.b_g),
+                           ("b_a", cfg.prior.sigma_bias_acc, std.b_a)):  # fmt: skip
+        ratio[name], weak[name] = determination(s, batch.mask, sigma, cfg.weak_ratio)
+    timings = dict(res.timings)
+    timings["uncertainty"] = time.perf_counter() - start
+    timings["total"] += timings["uncertainty"]
+    return SmootherOutput(res.state, res.status, res.reason, res.iterations, res.cost_history,
+                          timings, std, ratio, weak)  # fmt: skip
+
+
+_AXES = ("x", "y", "z")
+
+
+def _walk_result(out: SmootherOutput, i: int, walk: Walk, stance: np.ndarray) -> SmoothResult:
+    """Cut walk ``i`` out of a batch result."""
+    m = walk.n_samples
+    s = out.state
+
+    def np_(x: Tensor) -> np.ndarray:
+        return x[i, :m].detach().cpu().numpy().astype(np.float64)
+
+    std = {}
+    if bool(out.std.ok[i]):
+        for j, axis in enumerate(_AXES):
+            std[f"std_p{axis}"] = np_(out.std.p_l[..., j])
+        std["std_yaw"] = np_(out.std.yaw)
+        for name, key in (("bg", out.std.b_g), ("ba", out.std.b_a)):
+            for k in range(walk.n_sensors):
+                for j, axis in enumerate(_AXES):
+                    std[f"std_{name}{k}_{axis}"] = np_(key[:, :, k, j])
+    traj = Trajectory(
+        t=walk.t.copy(), p_l=np_(s.p_l), q_lb=np_(s.q_lb), v_l=np_(s.v_l), b_g=np_(s.b_g),
+        b_a=np_(s.b_a), stance=np.asarray(stance) > 0.5, std=std,
+    )  # fmt: skip
+    determined: dict = {"covariance_ok": bool(out.std.ok[i]), "ratio": {}, "weakly_determined": []}
+    for name, col in (("b_g", "bg"), ("b_a", "ba")):
+        ratio = out.bias_ratio[name][i].cpu().numpy()
+        weak = out.weak[name][i].cpu().numpy()
+        for k in range(walk.n_sensors):
+            for j, axis in enumerate(_AXES):
+                key = f"{col}{k}_{axis}"
+                determined["ratio"][key] = float(ratio[k, j])
+                if weak[k, j]:
+                    determined["weakly_determined"].append(key)
+    return SmoothResult(traj, out.status[i], out.reason[i], out.iterations[i],
+                        out.cost_history[i], out.timings, determined)  # fmt: skip
+
+
+def smooth(
+    walks: list[Walk],
+    stances: list[np.ndarray] | None = None,
+    config: SmootherConfig | None = None,
+    *,
+    soft: bool = False,
+    device: torch.device | str | None = None,
+    dtype: torch.dtype = torch.float64,
+    callback: Callable[[IterationInfo], None] | None = None,
+) -> list[SmoothResult]:
+    """Smooth walks of one array geometry in one batch.
+
+    Args:
+        walks: B walks (lengths may differ).
+        stances: per walk ``(T,)`` stance masks (bool/0-1) or, with ``soft``, probabilities;
+            None uses the walks' ``stance`` labels.
+        config: settings; None = defaults. A walk's meta.json ``gravity`` wins over
+            ``config.gravity``.
+        soft: weight the pseudo-measurements by √p_stance instead of thresholding at 0.5.
+        device: torch device (default CPU).
+        dtype: float64 (default) or float32.
+        callback: called after every LM iteration.
+
+    Raises:
+        PdrError: a walk without stance information, or with no stance sample at all.
+    """
+    cfg = config or SmootherConfig()
+    if stances is None:
+        missing = [w.name for w in walks if w.stance is None]
+        if missing:
+            raise PdrError(f"walk(s) {', '.join(missing)} have no stance labels: pass a mask")
+        stances = [w.stance for w in walks]
+    weights = []
+    for w, s in zip(walks, stances, strict=True):
+        s = np.asarray(s, dtype=np.float64)
+        if len(s) != w.n_samples:
+            raise PdrError(f"{w.name}: stance has {len(s)} samples, the walk has {w.n_samples}")
+        s = np.clip(s, 0.0, 1.0) if soft else (s > 0.5).astype(np.float64)
+        if not (s > 0.5).any():
+            raise PdrError(
+                f"{w.name}: no stance phase at all; the smoother needs zero-velocity samples "
+                "(check the detector or its threshold)"
+            )
+        weights.append(s)
+    batch = to_batch(walks, stance=weights, dtype=dtype, device=device)
+    gravity = torch.tensor([w.gravity(cfg.gravity) for w in walks], dtype=dtype, device=device)
+    out = smooth_batch(batch, batch.stance, cfg, gravity=gravity, callback=callback)
+    return [_walk_result(out, i, w, weights[i]) for i, w in enumerate(walks)]

@@ -1,0 +1,194 @@
+"""Settings of the smoother, one-to-one with ``configs/smoother/default.yaml``.
+
+Every standard deviation (``sigma_*``, per sample) and continuous-time noise density
+(``density_*``) of the model lives here; :mod:`pdr.smooth.factors` documents how each enters its
+residual. Load with ``pdr.config.load_config(SmootherConfig, path)``; an unknown key is an error.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+HeightMode = Literal["zero", "equal", "off"]
+RobustLoss = Literal["none", "huber", "cauchy"]
+DampingMode = Literal["marquardt", "identity"]
+
+
+def _check_positive(obj: object) -> None:
+    for name, value in vars(obj).items():
+        if isinstance(value, float) and not value > 0.0:
+            raise ValueError(f"{name} must be > 0, got {value}")
+
+
+def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(choices)}; got {value!r}")
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Measurement noise of every sensor of the array (eqs 4–8).
+
+    Attributes:
+        sigma_gyr: rad/s, std of one gyroscope sample (Σ^g = sigma_gyr² I, eq 4).
+        sigma_acc: m/s², std of one accelerometer sample (Σ^a, eq 6).
+        density_bias_gyr: rad/s/√s, random-walk density of a gyro bias (eq 5).
+        density_bias_acc: m/s²/√s, random-walk density of an accelerometer bias (eq 8).
+    """
+
+    sigma_gyr: float = 0.0025
+    sigma_acc: float = 0.042
+    density_bias_gyr: float = 3e-4
+    density_bias_acc: float = 3e-3
+
+    def __post_init__(self) -> None:
+        _check_positive(self)
+
+
+@dataclass(frozen=True)
+class DynamicsNoise:
+    """Continuous-time densities of the process noises w^X of section IV-D (see factors).
+
+    Attributes:
+        density_p: m/s²·√s, acceleration noise entering the position equation.
+        density_v: m/s²·√s, acceleration noise entering the velocity equation.
+        density_a: m/s³·√s, jerk driving the acceleration random walk.
+        density_q: rad/s²·√s, angular-acceleration noise entering the orientation equation.
+        density_omega: rad/s²·√s, angular-acceleration noise entering the angular-rate equation.
+        density_alpha: rad/s³·√s, angular jerk driving the angular-acceleration random walk.
+    """
+
+    density_p: float = 0.01
+    density_v: float = 0.01
+    density_a: float = 100.0
+    density_q: float = 0.01
+    density_omega: float = 0.01
+    density_alpha: float = 1000.0
+
+    def __post_init__(self) -> None:
+        _check_positive(self)
+
+
+@dataclass(frozen=True)
+class StanceModel:
+    """Pseudo-measurements at stance samples (eqs 9–11).
+
+    Attributes:
+        sigma_velocity: m/s, zero velocity (eq 9).
+        sigma_angular_rate: rad/s, zero angular rate (eq 10).
+        sigma_height: m, zero height (eq 11) or equal height between consecutive stance samples.
+        height: ``"zero"`` (flat floor at z = 0, eq 11), ``"equal"`` (p_z constant within each
+            stance phase: stairs, ramps) or ``"off"``.
+    """
+
+    sigma_velocity: float = 0.003
+    sigma_angular_rate: float = 0.003
+    sigma_height: float = 0.01
+    height: HeightMode = "zero"
+
+    def __post_init__(self) -> None:
+        _check_positive(self)
+        _check_choice("height", self.height, ("zero", "equal", "off"))
+
+
+@dataclass(frozen=True)
+class Prior:
+    """Prior on the first state (fixes the gauge) and weak priors on the first biases.
+
+    The first position is 0, the first heading 0, roll and pitch those of the initial guess
+    (from gravity); the biases of the first sample are 0 ± sigma (every later bias is tied to it
+    by the random walks), which keeps the normal matrix regular where the data leave a bias
+    undetermined. The velocity of a walk that starts in stance is pinned by the zero-velocity
+    pseudo-measurement of its first sample.
+
+    Attributes:
+        sigma_position: m, first position.
+        sigma_yaw: rad, first heading (about L's z axis).
+        sigma_tilt: rad, first roll and pitch (about L's x and y axes).
+        sigma_bias_gyr: rad/s, first gyro biases (1 °/s).
+        sigma_bias_acc: m/s², first accelerometer biases.
+    """
+
+    sigma_position: float = 1e-4
+    sigma_yaw: float = 1e-4
+    sigma_tilt: float = 0.1
+    sigma_bias_gyr: float = 0.01745
+    sigma_bias_acc: float = 0.5
+
+    def __post_init__(self) -> None:
+        _check_positive(self)
+
+
+@dataclass(frozen=True)
+class Robust:
+    """Robust loss on the sensor residuals (gyro and accelerometer blocks), by IRLS.
+
+    Attributes:
+        loss: ``"none"``, ``"huber"`` or ``"cauchy"``.
+        scale: the loss's scale c in whitened units (a residual block's norm below c is
+            treated as Gaussian).
+    """
+
+    loss: RobustLoss = "none"
+    scale: float = 3.0
+
+    def __post_init__(self) -> None:
+        _check_positive(self)
+        _check_choice("loss", self.loss, ("none", "huber", "cauchy"))
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Levenberg-Marquardt options (see :func:`pdr.smooth.solver.levenberg_marquardt`).
+
+    Attributes:
+        max_iterations: most LM iterations (accepted or rejected steps).
+        ftol: relative cost decrease that ends the run.
+        xtol: step norm relative to the state norm that ends the run.
+        gtol: gradient max-norm that ends the run.
+        damping: ``"marquardt"`` (D = diag(H), clamped) or ``"identity"`` (D = I).
+        initial_damping: λ of the first iteration.
+        max_damping: a walk whose λ grows past this fails.
+        min_diagonal: lower clamp of diag(H) in the Marquardt damping.
+        chunk_nodes: nodes per torch.func Jacobian evaluation (bounds memory).
+    """
+
+    max_iterations: int = 30
+    ftol: float = 1e-10
+    xtol: float = 1e-10
+    gtol: float = 1e-8
+    damping: DampingMode = "marquardt"
+    initial_damping: float = 1e-16
+    max_damping: float = 1e12
+    min_diagonal: float = 1e-6
+    chunk_nodes: int = 200_000
+
+    def __post_init__(self) -> None:
+        _check_positive(self)
+        _check_choice("damping", self.damping, ("marquardt", "identity"))
+        if self.max_iterations < 0 or self.chunk_nodes < 1:
+            raise ValueError("max_iterations must be >= 0 and chunk_nodes >= 1")
+
+
+@dataclass(frozen=True)
+class SmootherConfig:
+    """All settings of the smoother.
+
+    Attributes:
+        gravity: m/s², magnitude of g_L = (0, 0, -g); a walk's meta.json ``gravity`` wins.
+        weak_ratio: a bias whose marginal std (median over the walk) exceeds this fraction of
+            its prior std is reported as weakly determined.
+    """
+
+    gravity: float = 9.81
+    weak_ratio: float = 0.1
+    sensors: SensorNoise = field(default_factory=SensorNoise)
+    dynamics: DynamicsNoise = field(default_factory=DynamicsNoise)
+    stance: StanceModel = field(default_factory=StanceModel)
+    prior: Prior = field(default_factory=Prior)
+    robust: Robust = field(default_factory=Robust)
+    solver: SolverOptions = field(default_factory=SolverOptions)
+
+    def __post_init__(self) -> None:
+        _check_positive(self)

@@ -1,0 +1,156 @@
+"""Whitened residuals of the model (sections III–IV of Kortier et al.), one function per factor.
+
+Each function states only its residual ``r`` (measurement or prediction minus model, divided by
+its standard deviation, so that the factor's cost is ½‖r‖²); Jacobians come from ``torch.func``
+in :mod:`pdr.smooth.problem`. Arguments broadcast over leading dimensions (one node, or many):
+vectors ``(..., 3)``, quaternions ``(..., 4)``, rotations ``(..., 3, 3)``, periods ``(...)``.
+A factor touches one node (suffix 0) or two consecutive nodes (0 = t, 1 = t + T).
+
+Process noise (section IV-D). The paper's discrete dynamics carry noises w^X; here every noise
+is the average over one period T of a continuous-time white noise of density σ_X (unit·√s), so
+that ``std(w^X) = σ_X / √T`` where w^X is a rate (w^p, w^v, w^q, w^ω enter as T·w or T²/2·w) and
+``std(w^X) = σ_X · √T`` where w^X is a random-walk increment (w^a, w^α, the biases). The
+residual standard deviations are therefore::
+
+    position      T²/2 · σ_p/√T = σ_p · T^{3/2} / 2      (m)
+    velocity      T · σ_v/√T    = σ_v · √T               (m/s)
+    acceleration  σ_a · √T                               (m/s²)
+    orientation   σ_q · T^{3/2} / 2                      (rad, rotation vector)
+    angular rate  σ_ω · √T                               (rad/s)
+    angular acc.  σ_α · √T                               (rad/s²)
+    biases        σ_b · √T                               (eqs 5, 8)
+
+with T the actual period t[k+1] - t[k] of each pair of samples.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from pdr.geometry.quaternion import quat_conj, quat_mul, quat_rotate_inverse, so3_log
+
+Tensor = torch.Tensor
+
+
+def _matvec(m: Tensor, v: Tensor) -> Tensor:
+    return (m * v[..., None, :]).sum(-1)
+
+
+def specific_force_b(
+    a_l: Tensor, q_lb: Tensor, omega_b: Tensor, alpha_b: Tensor, p_b: Tensor, g_l: Tensor
+) -> Tensor:
+    """Specific force at a point ``p_b`` of the rigid body, in B (eq 7 plus gravity of eq 6).
+
+    ``f_B = R_BL (a_L - g_L) + α_B × p_B + ω_B × (ω_B × p_B)``, m/s².
+    """
+    cross = torch.linalg.cross
+    alpha_b, omega_b, p_b = torch.broadcast_tensors(alpha_b, omega_b, p_b)
+    lever = cross(alpha_b, p_b, dim=-1) + cross(omega_b, cross(omega_b, p_b, dim=-1), dim=-1)
+    return quat_rotate_inverse(q_lb, a_l - g_l) + lever
+
+
+def gyroscope(omega_b: Tensor, b_g: Tensor, y: Tensor, r_sb: Tensor, sigma: float) -> Tensor:
+    """Eq 4: ``(y_g,i - (R_SB,i ω_B + b_g,i)) / σ_g``; y in rad/s in S_i."""
+    return (y - (_matvec(r_sb, omega_b) + b_g)) / sigma
+
+
+def accelerometer(
+    a_l: Tensor,
+    q_lb: Tensor,
+    omega_b: Tensor,
+    alpha_b: Tensor,
+    b_a: Tensor,
+    y: Tensor,
+    r_sb: Tensor,
+    p_b: Tensor,
+    g_l: Tensor,
+    sigma: float,
+) -> Tensor:
+    """Eqs 6–7: ``(y_a,i - (R_SB,i f_B(p_i) + b_a,i)) / σ_a``, specific force y in S_i (m/s²)."""
+    f_b = specific_force_b(a_l, q_lb, omega_b, alpha_b, p_b, g_l)
+    return (y - (_matvec(r_sb, f_b) + b_a)) / sigma
+
+
+def bias_walk(b0: Tensor, b1: Tensor, dt: Tensor, density: float) -> Tensor:
+    """Eqs 5, 8: ``(b_{t+T} - b_t) / (σ_b √T)``."""
+    return (b1 - b0) / (density * torch.sqrt(dt))[..., None]
+
+
+def position_dynamics(
+    p0: Tensor, v0: Tensor, a0: Tensor, p1: Tensor, dt: Tensor, density: float
+) -> Tensor:
+    """``p_{t+T} - (p_t + T v_t + T²/2 a_t)`` over ``σ_p T^{3/2} / 2``."""
+    t = dt[..., None]
+    return (p1 - p0 - t * v0 - 0.5 * t * t * a0) / (0.5 * density * t**1.5)
+
+
+def velocity_dynamics(v0: Tensor, a0: Tensor, v1: Tensor, dt: Tensor, density: float) -> Tensor:
+    """``v_{t+T} - (v_t + T a_t)`` over ``σ_v √T``."""
+    t = dt[..., None]
+    return (v1 - v0 - t * a0) / (density * torch.sqrt(t))
+
+
+def random_walk(x0: Tensor, x1: Tensor, dt: Tensor, density: float) -> Tensor:
+    """``x_{t+T} - x_t`` over ``σ √T`` (acceleration a_L and angular acceleration α_B)."""
+    return (x1 - x0) / (density * torch.sqrt(dt))[..., None]
+
+
+def orientation_dynamics(
+    q0: Tensor, omega0: Tensor, alpha0: Tensor, q1: Tensor, dt: Tensor, density: float
+) -> Tensor:
+    """``log(q_t* ⊗ q_{t+T}) - (T ω_t + T²/2 α_t)`` over ``σ_q T^{3/2} / 2`` (rad).
+
+    The paper's ``q_{t+T} = q_t ⊗ exp(½(T ω + T²/2 (α + w_q)))`` (its exp(½·) of a pure
+    quaternion is :func:`pdr.geometry.so3_exp`), solved for the noise: the rotation vector of
+    the relative rotation minus the predicted one is ``T²/2 w_q``.
+    """
+    t = dt[..., None]
+    phi = so3_log(quat_mul(quat_conj(q0), q1))
+    return (phi - t * omega0 - 0.5 * t * t * alpha0) / (0.5 * density * t**1.5)
+
+
+def angular_rate_dynamics(
+    omega0: Tensor, alpha0: Tensor, omega1: Tensor, dt: Tensor, density: float
+) -> Tensor:
+    """``ω_{t+T} - (ω_t + T α_t)`` over ``σ_ω √T``."""
+    t = dt[..., None]
+    return (omega1 - omega0 - t * alpha0) / (density * torch.sqrt(t))
+
+
+def zero_velocity(v_l: Tensor, sigma: float) -> Tensor:
+    """Eq 9: ``v_L / σ_v0`` at a stance sample."""
+    return v_l / sigma
+
+
+def zero_angular_rate(omega_b: Tensor, sigma: float) -> Tensor:
+    """Eq 10: ``ω_B / σ_ω0`` at a stance sample."""
+    return omega_b / sigma
+
+
+def zero_height(p_l: Tensor, sigma: float) -> Tensor:
+    """Eq 11: ``p_z / σ_pz0`` at a stance sample (flat floor), shape ``(..., 1)``."""
+    return p_l[..., 2:] / sigma
+
+
+def equal_height(p0: Tensor, p1: Tensor, sigma: float) -> Tensor:
+    """``(p_z,t+T - p_z,t) / σ_pz0`` between consecutive stance samples (stairs, ramps)."""
+    return (p1[..., 2:] - p0[..., 2:]) / sigma
+
+
+def prior_position(p_l: Tensor, sigma: float) -> Tensor:
+    """First position at the origin of L: ``p_L / σ``."""
+    return p_l / sigma
+
+
+def prior_orientation(q_lb: Tensor, q_ref: Tensor, inv_sigma: Tensor) -> Tensor:
+    """First orientation: ``log(q_lb ⊗ q_ref*) ⊙ (1/σ_tilt, 1/σ_tilt, 1/σ_yaw)``.
+
+    The error is a rotation vector in L (left error), so its z component is the heading error
+    and x, y the tilt error; ``inv_sigma (3,)``.
+    """
+    return so3_log(quat_mul(q_lb, quat_conj(q_ref))) * inv_sigma
+
+
+def prior_bias(b: Tensor, sigma: float) -> Tensor:
+    """Weak prior on a first bias: ``b / σ`` (around zero)."""
+    return b / sigma

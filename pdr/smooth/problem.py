@@ -1,0 +1,394 @@
+"""The smoothing problem: factors wired to the data, Jacobians by ``torch.func``, assembly.
+
+A :class:`Factor` is a residual function of :mod:`pdr.smooth.factors` bound to the variables it
+touches (at node k and/or k+1), its per-node data and per-row weights. Its Jacobian blocks with
+respect to the tangent perturbations of those variables (``x ⊕ δ`` at ``δ = 0``, see
+:mod:`pdr.smooth.state`) come from ``torch.func.jacfwd`` over all rows (nodes × sensors) at once:
+one perturbation δ per variable, broadcast to every row. Rows are independent (row m reads only
+its own node's values), so ∂r_m/∂δ is exactly row m's own Jacobian block; this gives the same
+numbers as ``vmap(jacfwd(...))`` over nodes, without vmap's per-op batching overhead (about 50×
+slower here for ``so3_log``).
+Gauss-Newton blocks are assembled by batched products and ``index_add_``: diagonal blocks
+``(B, N, n, n)``, sub-diagonal blocks ``H[k+1, k]`` ``(B, N-1, n, n)`` and the gradient
+``(B, N, n)``. No dense Jacobian or dense normal matrix exists; a factor's Jacobian only has the
+columns of the variables it touches (a sensor's biases enter only that sensor's rows).
+
+Row weights multiply residual and Jacobian rows: 0 drops a row (a NaN measurement, a padded
+node, a non-stance sample), √p weights a soft stance pseudo-measurement, and the robust loss
+adds IRLS weights √ρ'(‖r‖²) per sensor block. Linear factors (constant Jacobian) are
+differentiated once and their Jacobian reused.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from torch.func import jacfwd
+
+from pdr.data.walk import WalkBatch
+from pdr.smooth import factors as F
+from pdr.smooth.config import Robust, SmootherConfig
+from pdr.smooth.state import SENSOR_VARIABLES, SmootherState, perturb, tangent_dim, tangent_index
+
+Tensor = torch.Tensor
+
+
+@dataclass(frozen=True)
+class VarRef:
+    """A variable a factor touches: ``name`` at node ``k + offset`` (offset 0 or 1)."""
+
+    name: str
+    offset: int = 0
+
+
+@dataclass(frozen=True)
+class Factor:
+    """One residual function applied at every node (or pair of nodes, or the first node).
+
+    Attributes:
+        name: a label.
+        fn: ``fn(*variables, *data) -> (..., R)`` whitened residual.
+        variables: the variables it touches, in ``fn``'s argument order.
+        data: per-row data, each ``(M, ...)`` with ``M = B·N'·S`` rows (``N'`` nodes of its
+            span, S = K for a per-sensor factor, else 1), flattened walk-major.
+        weight: ``(M, R)`` row weights (0 drops a row).
+        span: ``"node"`` (every node), ``"pair"`` (k, k+1 for k < N-1) or ``"first"`` (node 0).
+        per_sensor: one residual block per sensor (variables b_g, b_a are that sensor's).
+        linear: the residual is affine in the tangent perturbation (Jacobian computed once).
+        robust: the robust loss applies to its residual blocks.
+    """
+
+    name: str
+    fn: Callable[..., Tensor]
+    variables: tuple[VarRef, ...]
+    data: tuple[Tensor, ...]
+    weight: Tensor
+    span: str
+    per_sensor: bool = False
+    linear: bool = False
+    robust: bool = False
+
+
+@dataclass
+class Linearization:
+    """Gauss-Newton system at a state: ``H δ = -grad`` with ``H`` block-tridiagonal.
+
+    Attributes:
+        cost: ``(B,)`` ½ Σ ρ(‖r‖²) per walk.
+        diag: ``(B, N, n, n)`` diagonal blocks of JᵀJ (identity on padded nodes).
+        sub: ``(B, N-1, n, n)`` blocks ``H[k+1, k]``.
+        grad: ``(B, N, n)`` Jᵀr.
+    """
+
+    cost: Tensor
+    diag: Tensor
+    sub: Tensor
+    grad: Tensor
+
+
+def _robust(loss: str, scale: float, s2: Tensor) -> tuple[Tensor, Tensor]:
+    """``(ρ(s²), ρ'(s²))`` of the robust loss on squared block norms (ρ(s²) = s² for none)."""
+    c2 = scale * scale
+    if loss == "huber":
+        s = torch.sqrt(s2)
+        inside = s2 <= c2
+        rho = torch.where(inside, s2, 2.0 * scale * s - c2)
+        return rho, torch.where(inside, torch.ones_like(s), scale / torch.where(inside, 1.0, s))
+    if loss == "cauchy":
+        return c2 * torch.log1p(s2 / c2), 1.0 / (1.0 + s2 / c2)
+    return s2, torch.ones_like(s2)
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+class Problem:
+    """The weighted nonlinear least-squares problem of B walks (N nodes, K sensors).
+
+    Attributes:
+        factors: the factors.
+        mask: ``(B, N)`` bool, real (not padded) nodes.
+        timings: accumulated seconds, ``"residuals_jacobians"`` and ``"assembly"``.
+    """
+
+    def __init__(
+        self, factors: list[Factor], mask: Tensor, n_sensors: int, robust: Robust, chunk: int
+    ):
+        self.factors = factors
+        self.mask = mask
+        self.batch, self.nodes = mask.shape
+        self.n_sensors = n_sensors
+        self.n = tangent_dim(n_sensors)
+        self.robust = robust
+        self.chunk = chunk
+        self.timings = {"residuals_jacobians": 0.0, "assembly": 0.0}
+        self._jac_cache: dict[int, Tensor] = {}
+        self._index = [self._scatter_index(f) for f in factors]
+
+    # ---- evaluation -------------------------------------------------------------------------
+
+    def _span_nodes(self, f: Factor) -> int:
+        return {"node": self.nodes, "pair": self.nodes - 1, "first": 1}[f.span]
+
+    def _values(self, f: Factor, state: SmootherState) -> list[Tensor]:
+        """Variables of ``f`` as ``(M, d)`` rows."""
+        m = self._span_nodes(f)
+        out = []
+        for ref in f.variables:
+            v = state.variable(ref.name)[:, ref.offset : ref.offset + m]
+            if f.per_sensor and ref.name not in SENSOR_VARIABLES:
+                v = v[:, :, None].expand(-1, -1, self.n_sensors, -1)
+            out.append(v.reshape(-1, v.shape[-1]))
+        return out
+
+    def _blocks(self, f: Factor, r: Tensor) -> tuple[Tensor, Tensor]:
+        """Per-row weights (incl. IRLS) and per-block cost terms ρ for weighted residuals."""
+        rw = r * f.weight
+        s2 = rw.square().sum(-1)
+        if f.robust and self.robust.loss != "none":
+            rho, drho = _robust(self.robust.loss, self.robust.scale, s2)
+            return f.weight * torch.sqrt(drho)[:, None], rho
+        return f.weight, s2
+
+    def _residual(self, f: Factor, state: SmootherState) -> Tensor:
+        return f.fn(*self._values(f, state), *f.data)
+
+    def cost(self, state: SmootherState) -> Tensor:
+        """``(B,)`` cost ½ Σ ρ(‖r‖²) per walk (non-finite where a residual is)."""
+        total = torch.zeros(self.batch, dtype=state.p_l.dtype, device=state.p_l.device)
+        for f in self.factors:
+            _, rho = self._blocks(f, self._residual(f, state))
+            total = total + 0.5 * rho.reshape(self.batch, -1).sum(-1)
+        return total
+
+    def _jacobian(self, i: int, f: Factor, state: SmootherState) -> tuple[Tensor, Tensor]:
+        """Residual ``(M, R)`` and Jacobian ``(M, R, D)`` of factor ``i`` at ``state``."""
+        values = self._values(f, state)
+        if i in self._jac_cache:
+            return f.fn(*values, *f.data), self._jac_cache[i]
+        names = [ref.name for ref in f.variables]
+
+        def perturbed(deltas, vals, data):
+            moved = (perturb(n, v, d) for n, v, d in zip(names, vals, deltas, strict=True))
+            r = f.fn(*moved, *data)
+            return r, r
+
+        jac_fn = jacfwd(perturbed, argnums=0, has_aux=True)
+        zeros = tuple(values[0].new_zeros(3) for _ in names)
+        rs, js = [], []
+        m = values[0].shape[0]
+        for s in range(0, m, self.chunk):
+            vals = tuple(v[s : s + self.chunk] for v in values)
+            data = tuple(d[s : s + self.chunk] for d in f.data)
+            jac, r = jac_fn(zeros, vals, data)
+            rs.append(r)
+            js.append(torch.cat(jac, dim=-1))
+        r, jac = torch.cat(rs), torch.cat(js)
+        if f.linear:
+            self._jac_cache[i] = jac
+        return r, jac
+
+    # ---- assembly ---------------------------------------------------------------------------
+
+    def _scatter_index(self, f: Factor) -> dict[str, tuple[Tensor, Tensor]]:
+        """Gather positions and flat target indices of JᵀJ and Jᵀr entries for ``f``.
+
+        Returns ``{part: (positions, targets)}`` for parts ``"d0"`` (diagonal block of node k),
+        ``"d1"`` (of node k+1), ``"s"`` (block H[k+1, k]), ``"g0"``, ``"g1"`` (gradient).
+        """
+        n, k = self.n, self.n_sensors
+        sensors = range(k) if f.per_sensor else range(1)
+        cols = torch.tensor(
+            [
+                [ref.offset * n + tangent_index(ref.name, k, s) + j
+                 for ref in f.variables for j in range(3)]
+                for s in sensors
+            ]
+        )  # fmt: skip
+        ca, cb = (c.flatten() for c in torch.broadcast_tensors(cols[:, :, None], cols[:, None]))
+        lo_a, lo_b = ca < n, cb < n
+        parts = {
+            "d0": (lo_a & lo_b, ca * n + cb),
+            "d1": (~lo_a & ~lo_b, (ca - n) * n + (cb - n)),
+            "s": (~lo_a & lo_b, (ca - n) * n + cb),
+            "g0": (cols.flatten() < n, cols.flatten()),
+            "g1": (cols.flatten() >= n, cols.flatten() - n),
+        }
+        device = self.mask.device
+        out = {}
+        for name, (sel, tgt) in parts.items():
+            pos = torch.nonzero(sel).flatten()
+            if len(pos):
+                out[name] = (pos.to(device), tgt[pos].to(device))
+        return out
+
+    def linearize(self, state: SmootherState) -> Linearization:
+        """Cost, Gauss-Newton blocks and gradient at ``state``."""
+        b, num, n = self.batch, self.nodes, self.n
+        dtype, device = state.p_l.dtype, state.p_l.device
+        diag = torch.zeros(b, num, n * n, dtype=dtype, device=device)
+        sub = torch.zeros(b, max(num - 1, 0), n * n, dtype=dtype, device=device)
+        grad = torch.zeros(b, num, n, dtype=dtype, device=device)
+        cost = torch.zeros(b, dtype=dtype, device=device)
+        for i, f in enumerate(self.factors):
+            t0 = time.perf_counter()
+            r, jac = self._jacobian(i, f, state)
+            w, rho = self._blocks(f, r)
+            cost = cost + 0.5 * rho.reshape(b, -1).sum(-1)
+            rw = r * w
+            jw = jac * w[..., None]
+            _sync(device)
+            t1 = time.perf_counter()
+            m = self._span_nodes(f)
+            jtj = torch.einsum("mri,mrj->mij", jw, jw).reshape(b, m, -1)
+            jtr = torch.einsum("mri,mr->mi", jw, rw).reshape(b, m, -1)
+            idx = self._index[i]
+            for part, (target, src) in (
+                ("d0", (diag, jtj)), ("d1", (diag, jtj)), ("s", (sub, jtj)),
+                ("g0", (grad, jtr)), ("g1", (grad, jtr)),
+            ):  # fmt: skip
+                if part not in idx:
+                    continue
+                pos, tgt = idx[part]
+                start = 1 if part in ("d1", "g1") else 0
+                target[:, start : start + m].index_add_(2, tgt, src[..., pos])
+            _sync(device)
+            self.timings["residuals_jacobians"] += t1 - t0
+            self.timings["assembly"] += time.perf_counter() - t1
+        diag = diag.reshape(b, num, n, n)
+        diag[~self.mask] = torch.eye(n, dtype=dtype, device=device)  # padded nodes: H = I
+        return Linearization(cost, diag, sub.reshape(b, -1, n, n), grad)
+
+
+# ---- wiring the model to a batch ------------------------------------------------------------
+
+
+def build_problem(
+    batch: WalkBatch,
+    stance: Tensor,
+    gravity: Tensor,
+    q_ref: Tensor,
+    config: SmootherConfig,
+) -> Problem:
+    """Every factor of the model for a batch of walks.
+
+    Args:
+        batch: the padded walks (NaN where a sensor value was not measured).
+        stance: ``(B, N)`` stance weight in [0, 1] (a mask, or probabilities for soft ZUPT),
+            0 on padding; the pseudo-measurements' residuals are scaled by √stance.
+        gravity: ``(B,)`` m/s², g of each walk (g_L = (0, 0, -g)).
+        q_ref: ``(B, 4)`` roll/pitch reference of the first orientation, zero yaw.
+        config: the smoother settings.
+    """
+    cfg_s, cfg_d, cfg_z, cfg_p = config.sensors, config.dynamics, config.stance, config.prior
+    mask = batch.mask
+    b, num, k = batch.gyr.shape[:3]
+    dtype, device = batch.gyr.dtype, batch.gyr.device
+    pair = mask[:, :-1] & mask[:, 1:]
+    dt = batch.t[:, 1:] - batch.t[:, :-1]
+    if bool((dt[pair] <= 0).any()):
+        raise ValueError("sample times must be strictly increasing")
+    dt = torch.where(pair, dt, torch.ones_like(dt))  # padding: any finite period, weight 0
+    fmask = mask.to(dtype)
+    fpair = pair.to(dtype)
+
+    def rows(x: Tensor, tail: int) -> Tensor:
+        """(B, N', [K], ...) with ``tail`` trailing dims -> (M, ...)."""
+        return x.reshape(-1, *x.shape[x.dim() - tail :]) if tail else x.reshape(-1)
+
+    def per_sensor(x: Tensor, m: int) -> Tensor:
+        """A per-sensor constant (K, ...) broadcast to (B, m, K, ...)."""
+        return x.expand(b, m, *x.shape)
+
+    def per_node(x: Tensor) -> Tensor:
+        """(B, N', ...) broadcast over sensors to (B, N', K, ...)."""
+        return x[:, :, None].expand(x.shape[0], x.shape[1], k, *x.shape[2:])
+
+    def clean(y: Tensor) -> tuple[Tensor, Tensor]:
+        ok = torch.isfinite(y) & mask[:, :, None, None]
+        return torch.where(ok, y, torch.zeros_like(y)), ok.to(dtype)
+
+    gyr, w_gyr = clean(batch.gyr)
+    acc, w_acc = clean(batch.acc)
+    g_l = torch.zeros(b, 3, dtype=dtype, device=device)
+    g_l[:, 2] = -gravity
+    ones3 = torch.ones(3, dtype=dtype, device=device)
+    r_sb, p_b = batch.r_sb, batch.p_b
+    dt_s = rows(per_node(dt), 0)
+    w_pair3 = rows(fpair[..., None] * ones3, 1)
+    w_pair_s3 = rows(per_node(fpair)[..., None] * ones3, 1)
+
+    def dyn(name, fn, density, refs, linear=True):
+        return Factor(name, functools.partial(fn, density=density), refs, (rows(dt, 0),),
+                      w_pair3, "pair", linear=linear)  # fmt: skip
+
+    v = VarRef
+    factors = [
+        Factor("gyroscope", functools.partial(F.gyroscope, sigma=cfg_s.sigma_gyr),
+               (v("omega_b"), v("b_g")), (rows(gyr, 1), rows(per_sensor(r_sb, num), 2)),
+               rows(w_gyr, 1), "node", per_sensor=True, linear=True, robust=True),
+        Factor("accelerometer", functools.partial(F.accelerometer, sigma=cfg_s.sigma_acc),
+               (v("a_l"), v("q_lb"), v("omega_b"), v("alpha_b"), v("b_a")),
+               (rows(acc, 1), rows(per_sensor(r_sb, num), 2), rows(per_sensor(p_b, num), 1),
+                rows(per_node(g_l[:, None].expand(b, num, 3)), 1)),
+               rows(w_acc, 1), "node", per_sensor=True, robust=True),
+        Factor("gyro_bias_walk", functools.partial(F.bias_walk, density=cfg_s.density_bias_gyr),
+               (v("b_g"), v("b_g", 1)), (dt_s,), w_pair_s3, "pair", per_sensor=True,
+               linear=True),
+        Factor("acc_bias_walk", functools.partial(F.bias_walk, density=cfg_s.density_bias_acc),
+               (v("b_a"), v("b_a", 1)), (dt_s,), w_pair_s3, "pair", per_sensor=True,
+               linear=True),
+        dyn("position", F.position_dynamics, cfg_d.density_p,
+            (v("p_l"), v("v_l"), v("a_l"), v("p_l", 1))),
+        dyn("velocity", F.velocity_dynamics, cfg_d.density_v, (v("v_l"), v("a_l"), v("v_l", 1))),
+        dyn("acceleration", F.random_walk, cfg_d.density_a, (v("a_l"), v("a_l", 1))),
+        dyn("orientation", F.orientation_dynamics, cfg_d.density_q,
+            (v("q_lb"), v("omega_b"), v("alpha_b"), v("q_lb", 1)), linear=False),
+        dyn("angular_rate", F.angular_rate_dynamics, cfg_d.density_omega,
+            (v("omega_b"), v("alpha_b"), v("omega_b", 1))),
+        dyn("angular_acceleration", F.random_walk, cfg_d.density_alpha,
+            (v("alpha_b"), v("alpha_b", 1))),
+    ]  # fmt: skip
+    w_st = torch.sqrt(stance.clamp(0.0, 1.0)) * fmask
+    factors += [
+        Factor("zero_velocity", functools.partial(F.zero_velocity, sigma=cfg_z.sigma_velocity),
+               (v("v_l"),), (), rows(w_st[..., None] * ones3, 1), "node", linear=True),
+        Factor("zero_angular_rate",
+               functools.partial(F.zero_angular_rate, sigma=cfg_z.sigma_angular_rate),
+               (v("omega_b"),), (), rows(w_st[..., None] * ones3, 1), "node", linear=True),
+    ]  # fmt: skip
+    if cfg_z.height == "zero":
+        factors.append(Factor(
+            "zero_height", functools.partial(F.zero_height, sigma=cfg_z.sigma_height),
+            (v("p_l"),), (), rows(w_st[..., None], 1), "node", linear=True))  # fmt: skip
+    elif cfg_z.height == "equal":
+        w_eq = torch.minimum(w_st[:, :-1], w_st[:, 1:]) * fpair
+        factors.append(Factor(
+            "equal_height", functools.partial(F.equal_height, sigma=cfg_z.sigma_height),
+            (v("p_l"), v("p_l", 1)), (), rows(w_eq[..., None], 1), "pair",
+            linear=True))  # fmt: skip
+    inv_att = torch.tensor(
+        [1.0 / cfg_p.sigma_tilt, 1.0 / cfg_p.sigma_tilt, 1.0 / cfg_p.sigma_yaw],
+        dtype=dtype,
+        device=device,
+    ).expand(b, 3)
+    w1 = torch.ones(b, 3, dtype=dtype, device=device)
+    w1s = torch.ones(b * k, 3, dtype=dtype, device=device)
+    factors += [
+        Factor("prior_position",
+               functools.partial(F.prior_position, sigma=cfg_p.sigma_position),
+               (v("p_l"),), (), w1, "first", linear=True),
+        Factor("prior_orientation", F.prior_orientation, (v("q_lb"),),
+               (q_ref, inv_att), w1, "first"),
+        Factor("prior_gyro_bias", functools.partial(F.prior_bias, sigma=cfg_p.sigma_bias_gyr),
+               (v("b_g"),), (), w1s, "first", per_sensor=True, linear=True),
+        Factor("prior_acc_bias", functools.partial(F.prior_bias, sigma=cfg_p.sigma_bias_acc),
+               (v("b_a"),), (), w1s, "first", per_sensor=True, linear=True),
+    ]  # fmt: skip
+    return Problem(factors, mask, k, config.robust, config.solver.chunk_nodes)

@@ -1,0 +1,181 @@
+"""Levenberg-Marquardt on the block-tridiagonal smoothing problem, batched over walks.
+
+Each iteration solves, for every walk b still running,
+
+    (H + λ_b D) δ = -g,     D = clamp(diag(H), min_diagonal, ∞)   (``damping: marquardt``)
+                            D = I                                  (``damping: identity``)
+
+by block cyclic reduction (:mod:`pdr.smooth.blocktri`), tries ``x ⊕ δ`` and computes the gain
+ratio ``ρ = (F(x) - F(x ⊕ δ)) / (L(0) - L(δ))`` with the predicted decrease
+``L(0) - L(δ) = ½ (λ δᵀDδ - gᵀδ)`` (F = ½ Σ ρ(‖r‖²)). The step is accepted where ρ > 0 and λ is
+updated by Nielsen's rule: accepted ``λ ← λ · max(1/3, 1 - (2ρ - 1)³), ν ← 2``; rejected (or
+H + λD not positive definite, or a non-finite trial cost) ``λ ← λ ν, ν ← 2ν``.
+
+Stopping rules per walk (F before, F' after an accepted step; ‖·‖ Euclidean over all nodes):
+
+* converged (ftol): ``F - F' <= ftol · F`` after an accepted step, or a predicted decrease
+  ``L(0) - L(δ) <= ftol · F`` (no step can gain more; round-off rejects the rest);
+* converged (xtol): ``‖δ‖ <= xtol · (‖x‖ + xtol)``, ‖x‖ the norm of every variable but q;
+* converged (gtol): ``max |g| <= gtol`` at the current linearization point;
+* max_iterations: ``max_iterations`` steps (accepted or rejected) taken;
+* failed: a non-finite cost at the start, or λ > ``max_damping`` (singular or diverging).
+
+ftol and xtol are raised to at least 10 ε of the dtype (ε = 2.2e-16 in float64, 1.2e-7 in
+float32): below that the cost and the step are round-off. A failed walk keeps its last finite
+iterate; the solver itself never turns a finite state into NaN.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import torch
+
+from pdr.smooth.blocktri import blocktri_cholesky
+from pdr.smooth.config import SolverOptions
+from pdr.smooth.problem import Linearization, Problem, _sync
+from pdr.smooth.state import SmootherState
+
+Tensor = torch.Tensor
+
+
+class Status(IntEnum):
+    """Outcome of the solver for one walk."""
+
+    CONVERGED = 0
+    MAX_ITERATIONS = 1
+    FAILED = 2
+
+
+@dataclass
+class IterationInfo:
+    """What the callback sees after each iteration (per walk tensors, ``(B,)``)."""
+
+    iteration: int
+    cost: Tensor
+    step_norm: Tensor
+    damping: Tensor
+    accepted: Tensor
+    elapsed: float
+
+
+@dataclass
+class SolverResult:
+    """Result of :func:`levenberg_marquardt`.
+
+    Attributes:
+        state: the estimate.
+        status: per walk.
+        reason: per walk, which rule ended it (``"ftol"``, ``"xtol"``, ``"gtol"``, …).
+        iterations: per walk, LM iterations taken.
+        cost_history: per walk, the cost at the start and after every accepted step.
+        linearization: the (undamped) system at the returned state.
+        timings: seconds: ``residuals_jacobians``, ``assembly``, ``linear_solve``, ``total``.
+    """
+
+    state: SmootherState
+    status: list[Status]
+    reason: list[str]
+    iterations: list[int]
+    cost_history: list[list[float]]
+    linearization: Linearization
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def _damping_diag(lin: Linearization, options: SolverOptions) -> Tensor:
+    d = lin.diag.diagonal(dim1=-2, dim2=-1)
+    if options.damping == "identity":
+        return torch.ones_like(d)
+    return d.clamp(min=options.min_diagonal)
+
+
+def levenberg_marquardt(
+    problem: Problem,
+    state: SmootherState,
+    options: SolverOptions,
+    callback: Callable[[IterationInfo], None] | None = None,
+) -> SolverResult:
+    """Minimize the problem's cost from ``state`` (see the module docstring for the rules)."""
+    start = time.perf_counter()
+    solve_time = 0.0
+    device = state.p_l.device
+    lin = problem.linearize(state)
+    b = lin.cost.shape[0]
+    floor = 10.0 * torch.finfo(lin.cost.dtype).eps
+    ftol, xtol = max(options.ftol, floor), max(options.xtol, floor)
+    cost = lin.cost
+    status = [Status.MAX_ITERATIONS] * b
+    reason = ["max_iterations"] * b
+    active = torch.isfinite(cost)
+    for i in torch.nonzero(~active).flatten().tolist():
+        status[i], reason[i] = Status.FAILED, "non-finite initial cost"
+    history = [[float(c)] for c in cost]
+    iterations = [0] * b
+    lam = torch.full_like(cost, options.initial_damping)
+    nu = torch.full_like(cost, 2.0)
+
+    def mark(sel: Tensor, st: Status, why: str) -> None:
+        for i in torch.nonzero(sel & active).flatten().tolist():
+            status[i], reason[i] = st, why
+
+    gnorm = lin.grad.abs().flatten(1).amax(-1)
+    mark(gnorm <= options.gtol, Status.CONVERGED, "gtol")
+    active = active & ~(gnorm <= options.gtol)
+    for it in range(options.max_iterations):
+        if not bool(active.any()):
+            break
+        t0 = time.perf_counter()
+        dmp = _damping_diag(lin, options)
+        # Damp H in place and restore its diagonal exactly afterwards: no second (B, N, n, n).
+        diagonal = lin.diag.diagonal(dim1=-2, dim2=-1)
+        undamped = diagonal.clone()
+        diagonal.add_(lam[:, None, None] * dmp)
+        factor = blocktri_cholesky(lin.diag, lin.sub)
+        delta = factor.solve(-lin.grad)
+        diagonal.copy_(undamped)
+        ok = factor.ok & active
+        del factor
+        delta = torch.where(ok[:, None, None], delta, torch.zeros_like(delta))
+        _sync(device)
+        solve_time += time.perf_counter() - t0
+        trial = state.retract(delta)
+        new_cost = problem.cost(trial)
+        pred = 0.5 * ((lam[:, None, None] * dmp * delta * delta).flatten(1).sum(-1)
+                      - (lin.grad * delta).flatten(1).sum(-1))  # fmt: skip
+        rho = (cost - new_cost) / torch.where(pred > 0, pred, torch.ones_like(pred))
+        accept = ok & torch.isfinite(new_cost) & (pred > 0) & (rho > 0)
+        step = torch.linalg.vector_norm(delta.flatten(1), dim=-1)
+        for i in torch.nonzero(active).flatten().tolist():
+            iterations[i] += 1
+        # λ update (Nielsen); only running walks change.
+        lam_acc = lam * torch.clamp(1.0 - (2.0 * rho - 1.0) ** 3, min=1.0 / 3.0)
+        lam = torch.where(accept, lam_acc, torch.where(active, lam * nu, lam))
+        nu = torch.where(accept, torch.full_like(nu, 2.0), torch.where(active, nu * 2.0, nu))
+        ftol_hit = active & ok & (pred <= ftol * cost)
+        ftol_hit |= accept & (cost - new_cost <= ftol * cost)
+        xtol_hit = accept & (step <= xtol * (state.additive_norm() + xtol))
+        state = trial.select(accept, state)
+        cost = torch.where(accept, new_cost, cost)
+        for i in torch.nonzero(accept).flatten().tolist():
+            history[i].append(float(cost[i]))
+        mark(ftol_hit, Status.CONVERGED, "ftol")
+        mark(xtol_hit & ~ftol_hit, Status.CONVERGED, "xtol")
+        failed = active & ~accept & (lam > options.max_damping)
+        mark(failed, Status.FAILED, "damping exceeded max_damping (singular or diverging)")
+        active = active & ~ftol_hit & ~xtol_hit & ~failed
+        if bool(accept.any()):
+            lin = None  # free the old blocks before the new ones are assembled
+            lin = problem.linearize(state)
+            gnorm = lin.grad.abs().flatten(1).amax(-1)
+            g_hit = active & (gnorm <= options.gtol)
+            mark(g_hit, Status.CONVERGED, "gtol")
+            active = active & ~g_hit
+        if callback is not None:
+            callback(IterationInfo(it + 1, cost, step, lam, accept, time.perf_counter() - start))
+    timings = dict(problem.timings)
+    timings["linear_solve"] = solve_time
+    timings["total"] = time.perf_counter() - start
+    return SolverResult(state, status, reason, iterations, history, lin, timings)

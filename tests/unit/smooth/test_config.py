@@ -1,0 +1,19 @@
+import pytest
+
+from pdr.config import from_dict, load_config
+from pdr.errors import ConfigError
+from pdr.resources import config_path
+from pdr.smooth.config import SmootherConfig
+
+
+def test_default_yaml_is_the_dataclass_default():
+    assert load_config(SmootherConfig, config_path("smoother", "default.yaml")) == SmootherConfig()
+
+
+def test_unknown_key_and_bad_values_are_errors():
+    with pytest.raises(ConfigError, match="unknown key"):
+        from_dict(SmootherConfig, {"stance": {"sigma_speed": 1.0}})
+    with pytest.raises(ConfigError, match="height must be one of"):
+        from_dict(SmootherConfig, {"stance": {"height": "flat"}})
+    with pytest.raises(ConfigError, match="must be > 0"):
+        from_dict(SmootherConfig, {"sensors": {"sigma_gyr": 0.0}})
