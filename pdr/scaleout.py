@@ -70,7 +70,7 @@ from pdr.config import to_dict
 from pdr.data.array import read_array
 from pdr.data.atomic import atomic_path, write_text_atomic
 from pdr.data.io import IMU_FILES, read_walk
-from pdr.data.results import write_trajectory
+from pdr.data.results import read_stance, write_trajectory
 from pdr.data.walk import Walk
 from pdr.detect.classical import CLASSICAL_DETECTORS
 from pdr.detect.registry import DETECTORS, detect_stance
@@ -277,8 +277,8 @@ def walk_stance(walk: Walk, stance: str | None, soft: bool) -> StanceInput:
 
     Args:
         walk: the walk.
-        stance: ``"labels"`` (the walk's own), a detector name or ``.onnx`` path, or None:
-            labels where the walk has them, else the ``"learned"`` detector.
+        stance: ``"labels"`` (the walk's own), a ``stance.csv`` of this walk, a detector name
+            or ``.onnx`` path, or None: labels where the walk has them, else ``"learned"``.
         soft: give the detector's stance probabilities instead of its mask.
 
     Raises:
@@ -290,6 +290,9 @@ def walk_stance(walk: Walk, stance: str | None, soft: bool) -> StanceInput:
         if walk.stance is None:
             raise PdrError(f"{walk.name} has no stance labels: choose a stance detector")
         mask, p, described = np.asarray(walk.stance, bool), None, "labels"
+    elif source.lower().endswith(".csv"):
+        mask, p = read_stance(source, walk)
+        described = f"file {source}"
     else:
         res = detect_stance(walk, source)
         mask, p, described = res.stance, res.p_stance, f"detector {source}"

@@ -6,6 +6,11 @@ import os
 from pathlib import Path
 
 import pytest
+import torch
+
+# Small-block kernels: one intra-op thread is faster, and far faster on a busy machine
+# (see pdr.cli.main._limit_torch_threads); the CLI does the same.
+torch.set_num_threads(int(os.environ.get("PDR_NUM_THREADS", "1")))
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("PDR_SHARED_DATA", REPO.parent / "shared" / "data"))

@@ -1,4 +1,9 @@
-"""``pdr smooth``: estimate a walk's trajectory and sensor biases with the MAP smoother."""
+"""``pdr smooth``: estimate walks' trajectories and sensor biases with the MAP smoother.
+
+One walk: ``DIR/trajectory.csv`` + ``DIR/report.json``. A folder of walks or several walks:
+batched, resumable, optionally sharded over processes/GPUs/nodes (:mod:`pdr.scaleout`), one
+sub-folder per walk plus ``DIR/summary.csv``.
+"""
 
 from __future__ import annotations
 
@@ -8,25 +13,28 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
 import torch
 
-from pdr.config import load_config, to_dict
-from pdr.data import read_stance, read_walk, write_trajectory
+from pdr.config import load_config
+from pdr.data import read_walk, write_trajectory
 from pdr.data.atomic import write_text_atomic
-from pdr.detect.registry import DETECTORS, detect_stance
+from pdr.detect.registry import DETECTORS
 from pdr.errors import PdrError
 from pdr.resources import config_path
+from pdr.scaleout import FINISHED, is_walk_dir, smooth_many, walk_stance, write_outputs
 from pdr.smooth.api import smooth
 from pdr.smooth.config import SmootherConfig
 from pdr.smooth.solver import IterationInfo
 
-HELP = "smooth a walk (MAP smoother with bias estimation) and write trajectory.csv + report.json"
+HELP = "smooth walks (MAP smoother with bias estimation): trajectory.csv + report.json per walk"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``pdr smooth``."""
-    parser.add_argument("walk", help="walk directory (imu.csv/imu.parquet + array.json)")
+    parser.add_argument(
+        "walk", nargs="+",
+        help="walk directory (imu.csv/imu.parquet + array.json), several, or a folder of walks",
+    )  # fmt: skip
     parser.add_argument(
         "--stance",
         metavar="SRC",
@@ -42,21 +50,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     parser.add_argument("--max-iter", type=int, metavar="N", help="most LM iterations")
     parser.add_argument("--out", required=True, help="output directory")
-
-
-def _stance(walk, source: str, soft: bool) -> tuple[np.ndarray, np.ndarray | None, str]:
-    """(mask, probabilities or None, description) from ``--stance``."""
-    if source == "labels":
-        if walk.stance is None:
-            raise PdrError(
-                f"{walk.name} has no stance labels: pass --stance FILE.csv or a detector"
-            )
-        return np.asarray(walk.stance, bool), None, "labels"
-    if source.lower().endswith(".csv"):
-        mask, p = read_stance(source, walk)
-        return mask, p, f"file {source}"
-    res = detect_stance(walk, source)
-    return res.stance, res.p_stance, f"detector {source}"
+    many = parser.add_argument_group("many walks (a folder or several walks)")
+    many.add_argument("--batch-size", type=int, default=8, metavar="N",
+                      help="most walks per smoother call (default 8)")  # fmt: skip
+    many.add_argument("--devices", type=int, default=1, metavar="N",
+                      help="processes (GPUs) per node, sharded with Lightning Fabric")  # fmt: skip
+    many.add_argument("--num-nodes", type=int, default=1, metavar="N", help="nodes (default 1)")
+    many.add_argument("--no-resume", dest="resume", action="store_false",
+                      help="redo walks whose outputs are already complete")  # fmt: skip
 
 
 def _progress(info: IterationInfo) -> None:
@@ -69,48 +70,56 @@ def _progress(info: IterationInfo) -> None:
         )  # fmt: skip
 
 
+def _config(args: argparse.Namespace) -> SmootherConfig:
+    cfg = load_config(SmootherConfig, args.config or config_path("smoother", "default.yaml"))
+    if args.max_iter is None:
+        return cfg
+    if args.max_iter < 0:
+        raise PdrError(f"--max-iter must be >= 0, got {args.max_iter}")
+    return dataclasses.replace(
+        cfg, solver=dataclasses.replace(cfg.solver, max_iterations=args.max_iter)
+    )
+
+
+def _run_many(args: argparse.Namespace, cfg: SmootherConfig) -> int:
+    if args.method == "ekf":
+        raise PdrError("--method ekf takes one walk at a time")
+    if args.batch_size < 1:
+        raise PdrError(f"--batch-size must be >= 1, got {args.batch_size}")
+    rows = smooth_many(
+        args.walk, args.out, stance=args.stance, config=cfg, soft=args.soft,
+        batch_size=args.batch_size, device=args.device, devices=args.devices,
+        num_nodes=args.num_nodes, accelerator=args.device, resume=args.resume,
+    )  # fmt: skip
+    return 0 if all(r["status"] in FINISHED for r in rows) else 1
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``pdr smooth``."""
-    walk = read_walk(args.walk)
-    cfg = load_config(SmootherConfig, args.config or config_path("smoother", "default.yaml"))
-    if args.max_iter is not None:
-        if args.max_iter < 0:
-            raise PdrError(f"--max-iter must be >= 0, got {args.max_iter}")
-        cfg = dataclasses.replace(
-            cfg, solver=dataclasses.replace(cfg.solver, max_iterations=args.max_iter)
-        )
+    cfg = _config(args)
     if args.device == "cuda" and not torch.cuda.is_available():
         raise PdrError("--device cuda: no CUDA device is available")
-    source = args.stance or ("labels" if walk.stance is not None else "learned")
-    mask, p, described = _stance(walk, source, args.soft)
-    if not mask.any():
-        raise PdrError(
-            f"{walk.name}: the stance ({described}) holds no stance phase at all; the smoother "
-            "needs zero-velocity samples"
-        )
-    if args.soft and p is None:
-        raise PdrError(f"--soft needs stance probabilities; {described} gives a 0/1 mask only")
+    one = len(args.walk) == 1 and is_walk_dir(Path(args.walk[0]))
+    if not one or args.devices > 1 or args.num_nodes > 1:
+        return _run_many(args, cfg)
+    walk_path = Path(args.walk[0])
+    walk = read_walk(walk_path)
+    stance = walk_stance(walk, args.stance, args.soft)
     out = Path(args.out)
-    report: dict = {"walk": str(args.walk), "method": args.method, "stance": described,
-                    "soft": bool(args.soft), "stance_fraction": float(mask.mean())}  # fmt: skip
     if args.method == "ekf":
         from pdr.ekf import ekf_trajectory
 
-        traj = ekf_trajectory(walk, mask, gravity=walk.gravity(cfg.gravity))
-        report["status"] = "filtered"
+        traj = ekf_trajectory(walk, stance.weights > 0.5, gravity=walk.gravity(cfg.gravity))
+        write_trajectory(out / "trajectory.csv", traj)
+        report = {"walk": str(walk_path), "method": "ekf", "stance": stance.described,
+                  "stance_fraction": stance.fraction, "status": "filtered"}  # fmt: skip
+        write_text_atomic(out / "report.json", json.dumps(report, indent=1) + "\n")
     else:
-        (res,) = smooth([walk], [p if args.soft else mask], cfg, soft=args.soft,
-                        device=args.device, callback=_progress)  # fmt: skip
-        traj = res.trajectory
-        report.update(
-            status=res.status.name.lower(), reason=res.reason, iterations=res.iterations,
-            cost_history=res.cost_history, timings_s=res.timings, determined=res.determined,
-            config=to_dict(cfg),
-        )  # fmt: skip
+        (res,) = smooth([walk], [stance.weights], cfg, soft=args.soft, device=args.device,
+                        callback=_progress)  # fmt: skip
+        write_outputs(out, walk_path, res, stance, args.soft, cfg)
         if res.status.name == "FAILED":
             print(f"pdr: warning: the smoother failed on {walk.name}: {res.reason}",
                   file=sys.stderr)  # fmt: skip
-    write_trajectory(out / "trajectory.csv", traj)
-    write_text_atomic(out / "report.json", json.dumps(report, indent=1) + "\n")
     print(f"wrote {out / 'trajectory.csv'} and {out / 'report.json'}", file=sys.stderr)
     return 0

@@ -70,4 +70,4 @@ def test_smooth_refuses_a_walk_without_stance(walk_dir, tmp_path, capsys):
 def test_smooth_soft_needs_probabilities(walk_dir, tmp_path, capsys):
     _, path = walk_dir
     assert main(["smooth", str(path), "--soft", "--out", str(tmp_path / "s")]) == 2
-    assert "--soft needs stance probabilities" in capsys.readouterr().err
+    assert "soft stance needs probabilities" in capsys.readouterr().err

@@ -1,0 +1,85 @@
+"""``pdr demo``: the whole pipeline on the paper's trial, simulated, in one command.
+
+simulate (10 laps of a 3.5 m × 1.5 m rectangle, MIMU22BT array, large linearly trending biases)
+→ detect (the shipped learned detector) → smooth (MAP smoother with bias states) and the EKF
+baseline → evaluate → plots. Each stage is the ``pdr`` subcommand it prints, so every step can be
+rerun or changed by hand.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+from pathlib import Path
+
+from pdr.errors import PdrError
+
+HELP = "simulate the paper's trial and run every stage on it (detect, smooth, evaluate, plot)"
+
+# Printed in the summary table: (metrics.json key, label, scale, unit).
+_SUMMARY = (
+    ("ate_rmse_m", "position RMSE (ATE)", 100.0, "cm"),
+    ("final_error_pct", "final-position error", 1.0, "% of distance"),
+    ("heading_rmse_deg", "heading RMSE", 1.0, "deg"),
+    ("bias_g_rmse_rad_s", "gyro bias RMSE, per sensor", 1.0, "rad/s"),
+    ("bias_a_rmse_m_s2", "accel bias RMSE, per sensor", 1.0, "m/s²"),
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the options of ``pdr demo``."""
+    parser.add_argument("--out", default="pdr-demo", help="output folder (default: pdr-demo)")
+    parser.add_argument("--laps", type=int, default=10, help="laps of the rectangle (default 10)")
+    parser.add_argument("--seed", type=int, default=1, help="simulation seed (default 1)")
+    parser.add_argument(
+        "--detector", default="learned",
+        help="stance detector for the smoother (default: the shipped learned model)",
+    )  # fmt: skip
+    parser.add_argument("--max-iter", type=int, metavar="N", help="most smoother iterations")
+
+
+def _step(argv: list[str]) -> None:
+    """Run one ``pdr`` subcommand, printing it first; a failing stage stops the demo."""
+    from pdr.cli.main import main
+
+    print(f"\n$ pdr {shlex.join(argv)}", flush=True)
+    status = main(argv)
+    if status:
+        raise PdrError(f"demo stage `pdr {argv[0]}` failed with status {status}")
+
+
+def _fmt(value, scale: float) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, list):
+        return ", ".join(f"{v * scale:.2g}" for v in value)
+    return f"{value * scale:.3g}"
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the demo pipeline into ``--out``."""
+    if args.laps < 1:
+        raise PdrError(f"--laps must be >= 1, got {args.laps}")
+    out = Path(args.out)
+    walk, stance = str(out / "walk"), str(out / "stance.csv")
+    smoothed, ekf = str(out / "smoother"), str(out / "ekf")
+    _step(["simulate", "--preset", "rectangle", "--laps", str(args.laps), "--seed",
+           str(args.seed), "--out", walk])  # fmt: skip
+    _step(["detect", walk, "--detector", args.detector, "--out", stance])
+    smooth = ["smooth", walk, "--stance", stance, "--out", smoothed]
+    if args.max_iter is not None:
+        smooth += ["--max-iter", str(args.max_iter)]
+    _step(smooth)
+    _step(["smooth", walk, "--stance", stance, "--method", "ekf", "--out", ekf])
+    for d in (smoothed, ekf):
+        _step(["evaluate", walk, d])
+    _step(["plot", walk, smoothed])
+    metrics = {d: json.loads((Path(d) / "metrics.json").read_text()) for d in (smoothed, ekf)}
+    print(f"\n{'':38s} {'smoother':>34s} {'EKF baseline':>34s}")
+    for key, label, scale, unit in _SUMMARY:
+        row = [_fmt(metrics[d].get(key), scale) for d in (smoothed, ekf)]
+        print(f"{label + ' (' + unit + ')':38s} {row[0]:>34s} {row[1]:>34s}")
+    print(f"\npdr demo wrote {out.resolve()}: walk/, stance.csv, smoother/ (trajectory.csv, "
+          "report.json, metrics.json, *.png), ekf/")  # fmt: skip
+    return 0

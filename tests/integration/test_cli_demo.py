@@ -1,0 +1,30 @@
+"""``pdr demo`` runs every stage and writes what it says it wrote."""
+
+import json
+
+import pytest
+
+from pdr.cli.main import main
+
+pytestmark = pytest.mark.filterwarnings("ignore::pdr.data.WalkFormatWarning")
+
+
+def test_demo_runs_every_stage(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--laps", "1", "--max-iter", "2"]) == 0
+    printed = capsys.readouterr().out
+    for stage in ("simulate", "detect", "smooth", "evaluate", "plot"):
+        assert f"$ pdr {stage}" in printed
+    assert f"pdr demo wrote {out.resolve()}" in printed
+    for f in ("walk/imu.csv", "walk/array.json", "walk/meta.json", "stance.csv",
+              "smoother/trajectory.csv", "smoother/report.json", "smoother/trajectory.png",
+              "smoother/errors.png", "smoother/biases.png", "ekf/trajectory.csv"):  # fmt: skip
+        assert (out / f).is_file(), f
+    metrics = json.loads((out / "smoother" / "metrics.json").read_text())
+    assert len(metrics["bias_g_rmse_rad_s"]) == 4  # the MIMU22BT array's four sensors
+    assert metrics["ate_rmse_m"] < 0.05  # one 9-m lap, two LM iterations from the EKF start
+
+
+def test_demo_refuses_zero_laps(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path / "d"), "--laps", "0"]) == 2
+    assert "--laps must be >= 1" in capsys.readouterr().err
