@@ -17,10 +17,7 @@ Groups of cases (``--quick`` uses smaller N and fewer repeats):
   the same matrix, the ratios of the medians and the largest difference of the solutions.
 * ``scale_n_nodes``: n = 42, B = 1, N = 2,000, 22,000, 120,000 (per-node time should be flat).
 * ``scale_batch``: n = 42, N = 2,000, B = 1, 8, 32, float64 and float32, both methods.
-* ``smoother``: the whole smoother (:func:`pdr.smooth.api.smooth`, default configuration) on
-  simulated "rectangle" walks of the 4-IMU MIMU22BT array (n = 42) at 200 Hz: one walk of
-  ``duration=10`` s (about 2,500 nodes with the standing phases), and (not ``--quick``) one of
-  60 s and 4 of 10 s in one batch; one run each, with the smoother's own split of the time.
+* the whole smoother is timed by :mod:`pdr.bench.smoother_bench` (``pdr bench`` runs both).
 * ``memory``: peak resident memory and time of one solve in a fresh process, n = 42,
   N = 22,000 and the 32-IMU array n = 210, N = 1,000 (both grow linearly in N: the 40 s walk,
   N = 8,000, needs 8 times that); CPU on Linux only.
@@ -31,8 +28,8 @@ JSON written by ``--json FILE`` (schema ``"pdr-bench/1"``)::
      "env": {"torch": str, "scipy": str, "threads": int, "device": str, "platform": str,
              "load_average": [float, float, float], "quick": bool},
      "results": [                          # one record per case
-       {"group": "vs_scipy" | "scale_n_nodes" | "scale_batch" | "smoother" | "memory",
-        "solver": "cr" | "seq" | "superlu" | "banded" | "smoother",
+       {"group": "vs_scipy" | "scale_n_nodes" | "scale_batch" | "memory",
+        "solver": "cr" | "seq" | "superlu" | "banded",
         "n": int, "n_nodes": int, "batch": int, "dtype": "float64" | "float32",
         "repeats": int,
         "median_s": float,                 # wall-clock seconds per solve (factor + 1 rhs)
@@ -49,8 +46,7 @@ JSON written by ``--json FILE`` (schema ``"pdr-bench/1"``)::
         "peak_rss_mb": float | null,       # memory group only: peak resident size of the
                                            # process (problem + solve) minus its size before
         "input_mb": float | null,          # memory group only: diag + sub + rhs
-        "detail": dict | null,             # smoother group only: {"timings_s": {part: s},
-                                           # "iterations": [int], "status": [str]}
+        "detail": dict | null,             # unused here (see pdr.bench.smoother_bench)
         "error": str | null}]}             # set when the case could not run (e.g. out of memory)
 """
 
@@ -259,29 +255,6 @@ def bench_case(
     return _fill(Record(group, method, n, n_nodes, batch, dtype), wall, cpu, device)
 
 
-def bench_smoother(duration: float, batch: int, device: torch.device) -> Record:
-    """One run of the whole smoother on ``batch`` simulated walks of ``duration`` s each."""
-    # Imported here: the smoother's import chain is heavy and `pdr` loads this module at start.
-    from pdr.sim.presets import simulate_preset
-    from pdr.smooth.api import smooth
-
-    walks = [simulate_preset("rectangle", duration=duration, seed=i) for i in range(batch)]
-    n = 18 + 6 * walks[0].n_sensors
-    n_nodes = max(w.n_samples for w in walks)
-    rec = Record("smoother", "smoother", n, n_nodes, batch, "float64")
-    _sync(device)
-    t0, c0 = time.perf_counter(), time.process_time()
-    results = smooth(walks, device=device)
-    _sync(device)
-    _fill(rec, [time.perf_counter() - t0], [time.process_time() - c0], device)
-    rec.detail = {
-        "timings_s": results[0].timings,
-        "iterations": [r.iterations for r in results],
-        "status": [r.status.name for r in results],
-    }
-    return rec
-
-
 def _rss_mib(field_name: str) -> float:
     """A field (``VmRSS``, ``VmHWM``) of ``/proc/self/status`` in MiB (Linux)."""
     with open("/proc/self/status") as f:
@@ -343,8 +316,6 @@ def run_all(quick: bool, threads: int, device: torch.device, log: Callable[[str]
                 n_nodes = 500 if quick else 2000
                 r = 1 if batch * n_nodes > 50000 else reps
                 add([bench_case("scale_batch", 42, n_nodes, batch, dtype, method, r, device)])
-    for duration, batch in ((10.0, 1),) if quick else ((10.0, 1), (60.0, 1), (10.0, 4)):
-        add([bench_smoother(duration, batch, device)])
     if device.type == "cpu" and sys.platform.startswith("linux"):
         mem_cases = [(42, 2000, "cr")]
         if not quick:
@@ -382,9 +353,6 @@ def format_record(r: Record) -> str:
         line += f"  superlu/this {r.ratio_vs_superlu:5.2f}×"
     if r.max_abs_diff is not None:
         line += f"  max|Δx| {r.max_abs_diff:.1e}"
-    if r.detail is not None:
-        parts = ", ".join(f"{k} {v:.2f}" for k, v in r.detail["timings_s"].items())
-        line += f"  iterations {r.detail['iterations']}  ({parts} s)"
     if r.peak_rss_mb is not None:
         line += f"  peak {r.peak_rss_mb:8.0f} MiB (input {r.input_mb:.0f} MiB)"
     return line
@@ -400,14 +368,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="cpu", help="torch device of our solver (cpu, cuda)")
 
 
-def main(args: argparse.Namespace) -> int:
-    """Run, print each case as it ends, write ``--json``."""
+def solve_device(name: str) -> torch.device:
+    """``--device`` as a torch device; PdrError where it is unknown or absent."""
     try:
-        device = torch.device(args.device)
+        device = torch.device(name)
     except RuntimeError as e:
-        raise PdrError(f"--device {args.device!r}: {e}") from None
+        raise PdrError(f"--device {name!r}: {e}") from None
     if device.type == "cuda" and not torch.cuda.is_available():
         raise PdrError("--device cuda: no CUDA device is available")
+    return device
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run, print each case as it ends, write ``--json``."""
+    device = solve_device(args.device)
     if args.threads < 1:
         raise PdrError(f"--threads must be at least 1, not {args.threads}")
     result = run_all(args.quick, args.threads, device, print)

@@ -1,6 +1,7 @@
-"""``pdr bench``: time the block-tridiagonal solve of the smoother against SuperLU.
+"""``pdr bench``: time the smoother, its baselines, scaling, batching, memory and the solve.
 
-The cases, the printed table and the JSON schema of ``--json FILE`` are documented in
+The sections, the printed lines and the JSON schema of ``--json FILE`` (``pdr-bench/2``) are
+documented in :mod:`pdr.bench.smoother_bench`; the linear-solve section in
 :mod:`pdr.bench.blocktri_bench`.
 """
 
@@ -8,16 +9,16 @@ from __future__ import annotations
 
 import argparse
 
-from pdr.bench import blocktri_bench
+from pdr.bench import smoother_bench
 
-HELP = "benchmark the smoother's block-tridiagonal solve against scipy's SuperLU"
+HELP = "benchmark the smoother (convergence, baselines, scaling, batching, memory, solve)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--quick``, ``--json FILE``, ``--threads`` and ``--device``."""
-    blocktri_bench.add_arguments(parser)
+    """Add ``--quick``, ``--json FILE``, ``--threads``, ``--only`` and ``--device``."""
+    smoother_bench.add_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the benchmark; prints one line per case."""
-    return blocktri_bench.main(args)
+    """Run the benchmark; prints one line per case and the targets."""
+    return smoother_bench.main(args)
