@@ -39,3 +39,7 @@ solver:                    # Levenberg-Marquardt, rules in pdr/smooth/solver.py
   max_damping: 1.0e+12
   min_diagonal: 1.0e-6
   chunk_nodes: 200000      # rows per torch.func Jacobian evaluation (memory bound)
+  linear_solver: auto      # auto | cr | seq: block-tridiagonal factorization (pdr/smooth/blocktri.py);
+                           # auto = seq on CPU (in place, less memory), cr on GPU
+  num_threads: 1           # torch CPU threads while smoothing (0 = leave torch's setting);
+                           # small blocks: more threads only add synchronisation on a busy CPU

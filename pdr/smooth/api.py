@@ -12,9 +12,10 @@ starts at p = 0 with zero heading (the gauge fixed by the prior).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -163,6 +164,31 @@ def smooth_batch(
         callback: called after every LM iteration.
     """
     cfg = config or SmootherConfig()
+    threads = cfg.solver.num_threads if batch.t.device.type == "cpu" else 0
+    with _torch_threads(threads):
+        return _smooth_batch(batch, stance, cfg, gravity, initial, callback)
+
+
+@contextlib.contextmanager
+def _torch_threads(count: int) -> Iterator[None]:
+    """Run with ``count`` torch CPU threads (0: unchanged), then restore the previous count."""
+    before = torch.get_num_threads()
+    if count:
+        torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _smooth_batch(
+    batch: WalkBatch,
+    stance: Tensor,
+    cfg: SmootherConfig,
+    gravity: Tensor | None,
+    initial: SmootherState | None,
+    callback: Callable[[IterationInfo], None] | None,
+) -> SmootherOutput:
     b = batch.t.shape[0]
     if gravity is None:
         gravity = torch.full((b,), cfg.gravity, dtype=batch.t.dtype, device=batch.t.device)
@@ -172,7 +198,8 @@ def smooth_batch(
     problem = build_problem(batch, stance, gravity, q_ref, cfg)
     res = levenberg_marquardt(problem, x0, cfg.solver, callback)
     start = time.perf_counter()
-    std = marginals(res.linearization, res.state)
+    # the system is not needed afterwards: factor it in place
+    std = marginals(res.linearization, res.state, cfg.solver.linear_solver, overwrite=True)
     ratio, weak = {}, {}
     for name, sigma, s in (("b_g", cfg.prior.sigma_bias_gyr, std.b_g),
                            ("b_a", cfg.prior.sigma_bias_acc, std.b_a)):  # fmt: skip

@@ -31,7 +31,8 @@ It has half the work of cyclic reduction but a Python loop over the ``N`` nodes,
 batched over the walks only. Measured on a 2-core CPU, one thread, n = 42, N = 2,000 (factor
 and solve, µs per node): B = 1: cr 76, seq 99; B = 4: cr 85, seq 63; B = 32: cr 91, seq 53;
 n = 210: seq 1,430, cr 3,270 at B = 1. So on CPU "seq" is the faster one from about 4 walks
-per batch or for large n; "cr" is the choice for one walk and for GPUs (``O(log N)`` depth).
+per batch or for large n; "cr" is the choice for GPUs (``O(log N)`` depth). Inside the smoother
+"seq" also wins for one walk at n = 42 (see :func:`choose_method`), and it can factor in place.
 
 Padded nodes (``H[k, k] = I``, no coupling, ``g_k = 0``) need no mask: they solve to zero.
 """
@@ -39,7 +40,6 @@ Padded nodes (``H[k, k] = I``, no coupling, ``g_k = 0``) need no mask: they solv
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -169,6 +169,24 @@ class BlockTriFactor(ABC):
         step needs the full blocks of its neighbours.
         """
         return self.inverse_blocks()[0]
+
+    def marginal_variances(self, block: slice) -> tuple[Tensor, Tensor]:
+        """Diagonals of the blocks ``Σ[k, k]`` and one square sub-block of each.
+
+        What marginal standard deviations need, without the ``(B, N, n, n)`` blocks: the
+        sequential factor keeps only one full block at a time (``O(N n)`` memory, not
+        ``O(N n²)``); the others compute :meth:`inverse_diag` and cut it.
+
+        Args:
+            block: the rows and columns of the sub-block, e.g. ``slice(9, 12)``.
+
+        Returns:
+            ``(var, part)``: ``(B, N, n)`` the diagonals, ``(B, N, m, m)`` the sub-blocks
+            ``Σ[k, k][block, block]``; zeros for walks with ``ok`` False.
+
+        """
+        cov = self.inverse_diag()
+        return cov.diagonal(dim1=-2, dim2=-1).clone(), cov[..., block, block].clone()
 
     @abstractmethod
     def _solve(self, g: Tensor) -> Tensor:
@@ -362,22 +380,45 @@ class SequentialFactor(BlockTriFactor):
             diag[:, k] = _congruence_inverse(r[:, k], 0.5 * (inner + inner.mT))
         return diag, sub
 
+    def marginal_variances(self, block: slice) -> tuple[Tensor, Tensor]:
+        """See :meth:`BlockTriFactor.marginal_variances`: ``O(N n)`` memory here."""
+        # The diagonal part of _inverse_blocks' recursion: Σ[k, k] needs only Σ[k+1, k+1].
+        r, e = self.r, self.e
+        b, num, n = r.shape[:3]
+        eye = torch.eye(n, dtype=r.dtype, device=r.device)
+        var = r.new_empty(b, num, n)
+        m = len(range(n)[block])
+        part = r.new_empty(b, num, m, m)
+        cov = _congruence_inverse(r[:, -1], eye)
+        var[:, -1], part[:, -1] = cov.diagonal(dim1=-2, dim2=-1), cov[:, block, block]
+        for k in range(num - 2, -1, -1):
+            es = e[:, k].mT @ cov
+            inner = eye + es @ e[:, k]
+            cov = _congruence_inverse(r[:, k], 0.5 * (inner + inner.mT))
+            var[:, k], part[:, k] = cov.diagonal(dim1=-2, dim2=-1), cov[:, block, block]
+        failed = ~self.ok
+        return var.masked_fill_(failed[:, None, None], 0.0), part.masked_fill_(
+            failed[:, None, None, None], 0.0
+        )
 
-def sequential_cholesky(diag: Tensor, sub: Tensor) -> SequentialFactor:
+
+def sequential_cholesky(diag: Tensor, sub: Tensor, overwrite: bool = False) -> SequentialFactor:
     """Factor ``H`` by the block Thomas recursion: a Python loop over nodes, batched over walks.
 
     Args:
         diag: ``(B, N, n, n)`` diagonal blocks ``H[k, k]``, symmetric (only the upper triangle
             is read).
         sub: ``(B, N-1, n, n)`` sub-diagonal blocks ``H[k+1, k]``.
+        overwrite: store ``R_k`` in ``diag`` and ``E_k`` in ``sub`` (no new ``O(N n²)``
+            memory; both inputs are lost).
 
     Returns:
         The factor.
 
     """
     b, num = _check_shapes(diag, sub)
-    r = torch.empty_like(diag)
-    e = torch.empty_like(sub)
+    r = diag if overwrite else torch.empty_like(diag)
+    e = sub if overwrite else torch.empty_like(sub)
     info = torch.empty(b, num, dtype=torch.int32, device=diag.device)
     schur = diag[:, 0]
     for k in range(num):  # few operations per step: the per-call overhead dominates at B = 1
@@ -393,14 +434,26 @@ def sequential_cholesky(diag: Tensor, sub: Tensor) -> SequentialFactor:
 
 
 Method = Literal["cr", "seq"]
-
-_FACTORIZERS: dict[str, Callable[[Tensor, Tensor], BlockTriFactor]] = {
-    "cr": cyclic_reduction_cholesky,
-    "seq": sequential_cholesky,
-}
+MethodChoice = Literal["auto", "cr", "seq"]
 
 
-def blocktri_cholesky(diag: Tensor, sub: Tensor, method: Method = "cr") -> BlockTriFactor:
+def choose_method(choice: MethodChoice, batch: int, n: int, device: torch.device) -> Method:
+    """The factorization for ``choice`` (B walks of tangent dimension n on ``device``).
+
+    ``"auto"`` is ``"cr"`` on GPUs (``O(log N)`` depth) and ``"seq"`` on CPU: besides the
+    measurements of the module docstring, inside the smoother (one walk, n = 42, factor and
+    solve, one thread) seq took 197 ms against cr's 212 ms at N = 2,528 and 1.68 s against
+    1.79 s at N = 20,654, and it can factor in place (no fresh ``2 N n²`` values to allocate
+    and page in at every iteration).
+    """
+    if choice != "auto":
+        return choice
+    return "cr" if device.type != "cpu" else "seq"
+
+
+def blocktri_cholesky(
+    diag: Tensor, sub: Tensor, method: Method = "cr", overwrite: bool = False
+) -> BlockTriFactor:
     """Factor the SPD block-tridiagonal matrix ``H``.
 
     Args:
@@ -410,12 +463,19 @@ def blocktri_cholesky(diag: Tensor, sub: Tensor, method: Method = "cr") -> Block
         method: ``"cr"`` block cyclic reduction (``O(log N)`` sequential depth; the choice for
             GPUs and for one walk), ``"seq"`` the block Thomas recursion (half the work, ``N``
             sequential steps; faster on CPU from about 4 walks per batch or for n ≳ 100).
+        overwrite: allow the factorization to store its factor in ``diag`` and ``sub`` (then
+            both are lost): ``"seq"`` does, saving ``2 N n²`` values; ``"cr"`` leaves them
+            intact (its levels differ in size from the input).
 
     Returns:
         The factor; ``factor.ok: (B,)`` tells which walks' matrices were positive definite.
 
     """
-    return _FACTORIZERS[method](diag, sub)
+    if method == "seq":
+        return sequential_cholesky(diag, sub, overwrite)
+    if method == "cr":
+        return cyclic_reduction_cholesky(diag, sub)
+    raise ValueError(f"unknown method {method!r}")
 
 
 def blocktri_solve(

@@ -13,6 +13,7 @@ from typing import Literal
 HeightMode = Literal["zero", "equal", "off"]
 RobustLoss = Literal["none", "huber", "cauchy"]
 DampingMode = Literal["marquardt", "identity"]
+LinearSolver = Literal["auto", "cr", "seq"]
 
 
 def _check_positive(obj: object) -> None:
@@ -152,6 +153,14 @@ class SolverOptions:
         max_damping: a walk whose λ grows past this fails.
         min_diagonal: lower clamp of diag(H) in the Marquardt damping.
         chunk_nodes: nodes per torch.func Jacobian evaluation (bounds memory).
+        linear_solver: block-tridiagonal factorization of :mod:`pdr.smooth.blocktri`:
+            ``"cr"`` (cyclic reduction), ``"seq"`` (block Thomas) or ``"auto"``
+            (:func:`pdr.smooth.blocktri.choose_method`: ``"seq"`` on CPU, ``"cr"`` on GPUs).
+            The results agree to round-off.
+        num_threads: torch CPU threads while smoothing (restored afterwards); 0 leaves torch's
+            setting. The blocks are small (n = 18 + 6K): on a shared 2-core machine two
+            threads made a 8,557-sample walk 9 times slower (123 s against 13.6 s wall,
+            load 6), one thread keeps it CPU-bound.
     """
 
     max_iterations: int = 30
@@ -163,12 +172,15 @@ class SolverOptions:
     max_damping: float = 1e12
     min_diagonal: float = 1e-6
     chunk_nodes: int = 200_000
+    linear_solver: LinearSolver = "auto"
+    num_threads: int = 1
 
     def __post_init__(self) -> None:
         _check_positive(self)
         _check_choice("damping", self.damping, ("marquardt", "identity"))
-        if self.max_iterations < 0 or self.chunk_nodes < 1:
-            raise ValueError("max_iterations must be >= 0 and chunk_nodes >= 1")
+        _check_choice("linear_solver", self.linear_solver, ("auto", "cr", "seq"))
+        if self.max_iterations < 0 or self.chunk_nodes < 1 or self.num_threads < 0:
+            raise ValueError("max_iterations must be >= 0, chunk_nodes >= 1 and num_threads >= 0")
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,25 @@ columns of the variables it touches (a sensor's biases enter only that sensor's 
 Row weights multiply residual and Jacobian rows: 0 drops a row (a NaN measurement, a padded
 node, a non-stance sample), √p weights a soft stance pseudo-measurement, and the robust loss
 adds IRLS weights √ρ'(‖r‖²) per sensor block. Linear factors (constant Jacobian) are
-differentiated once and their Jacobian reused.
+differentiated once and their Jacobian reused; those with constant weights too (no robust loss)
+have a constant ``JᵀJ``: it is assembled once and kept compactly (only the entries of the
+blocks it touches, ``(B, N, nnz)``), so a later linearization assembles only the nonlinear
+factors' ``JᵀJ`` and every factor's ``Jᵀr``.
+
+Memory model (float64, bytes per node of the batch, n = 18 + 6K tangent dimensions):
+
+* the system ``diag`` + ``sub``: ``2 n² · 8`` (28 KB at K = 4, n = 42; 706 KB at K = 32,
+  n = 210), allocated once and refilled by every later linearization;
+* the LM factor: ``"seq"`` factors in place (0 extra), ``"cr"`` about ``2 n² · 8`` more;
+  the marginals factor the final system in place (``"seq"``) and keep ``n + 9`` values;
+* the constant factors' ``JᵀJ`` (compact, a few hundred to a few thousand values) and the
+  cached Jacobians of the linear factors (about ``0.5 K`` KB);
+* transient, one factor at a time: the accelerometer's Jacobian, weighted copy and ``JᵀJ``
+  rows, ``K · (45 + 45 + 225) · 8`` ≈ ``2.5 K`` KB.
+
+Peak ≈ ``2 n² · 8 + 3 K`` KB per node with ``"seq"`` (+ ``2 n² · 8`` with ``"cr"``) plus
+~0.4 GB of torch and the walk itself. Measured peak RSS of a whole ``smooth`` (``"seq"``, the
+CPU default): K = 4, 20,654 nodes: 1.9 GB; K = 32, 8,557 nodes: 8.2 GB (≈ 0.96 MB per node).
 """
 
 from __future__ import annotations
@@ -130,6 +148,10 @@ class Problem:
         self.timings = {"residuals_jacobians": 0.0, "assembly": 0.0}
         self._jac_cache: dict[int, Tensor] = {}
         self._index = [self._scatter_index(f) for f in factors]
+        robust_on = robust.loss != "none"
+        self._constant = [f.linear and not (f.robust and robust_on) for f in factors]
+        # JᵀJ of the constant factors: {"diag"/"sub": (entries (E,), values (B, N', E))}
+        self._constant_jtj: dict[str, tuple[Tensor, Tensor]] | None = None
 
     # ---- evaluation -------------------------------------------------------------------------
 
@@ -199,8 +221,9 @@ class Problem:
     def _scatter_index(self, f: Factor) -> dict[str, tuple[Tensor, Tensor]]:
         """Gather positions and flat target indices of JᵀJ and Jᵀr entries for ``f``.
 
-        Returns ``{part: (positions, targets)}`` for parts ``"d0"`` (diagonal block of node k),
-        ``"d1"`` (of node k+1), ``"s"`` (block H[k+1, k]), ``"g0"``, ``"g1"`` (gradient).
+        Returns ``{part: (positions, targets)}`` (positions None: every entry, in order) for
+        parts ``"d0"`` (diagonal block of node k), ``"d1"`` (of node k+1), ``"s"`` (block
+        H[k+1, k]), ``"g0"``, ``"g1"`` (gradient).
         """
         n, k = self.n, self.n_sensors
         sensors = range(k) if f.per_sensor else range(1)
@@ -225,15 +248,64 @@ class Problem:
         for name, (sel, tgt) in parts.items():
             pos = torch.nonzero(sel).flatten()
             if len(pos):
-                out[name] = (pos.to(device), tgt[pos].to(device))
+                # None: every entry, in order (no gathered copy of the source)
+                every = len(pos) == len(sel) and bool((pos == torch.arange(len(sel))).all())
+                out[name] = (None if every else pos.to(device), tgt[pos].to(device))
         return out
 
-    def linearize(self, state: SmootherState) -> Linearization:
-        """Cost, Gauss-Newton blocks and gradient at ``state``."""
+    def _add_jtj(self, i: int, jw: Tensor, diag: Tensor, sub: Tensor) -> None:
+        """Add factor ``i``'s ``JᵀJ`` (weighted Jacobian rows ``jw``) into flat blocks."""
+        m = self._span_nodes(self.factors[i])
+        jtj = torch.einsum("mri,mrj->mij", jw, jw).reshape(self.batch, m, -1)
+        idx = self._index[i]
+        for part, target, start in (("d0", diag, 0), ("d1", diag, 1), ("s", sub, 0)):
+            if part in idx:
+                pos, tgt = idx[part]
+                src = jtj if pos is None else jtj[..., pos]
+                target[:, start : start + m].index_add_(2, tgt, src)
+
+    def _zeros_system(self, dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor]:
+        b, num, n = self.batch, self.nodes, self.n
+        diag = torch.zeros(b, num, n * n, dtype=dtype, device=device)
+        return diag, torch.zeros(b, max(num - 1, 0), n * n, dtype=dtype, device=device)
+
+    def _constant_system(self, state: SmootherState) -> dict[str, tuple[Tensor, Tensor]]:
+        """The constant factors' ``JᵀJ``, assembled once, as its non-zero block entries."""
+        if self._constant_jtj is None:
+            diag, sub = self._zeros_system(state.p_l.dtype, state.p_l.device)
+            for i, f in enumerate(self.factors):
+                if self._constant[i]:
+                    _, jac = self._jacobian(i, f, state)
+                    self._add_jtj(i, jac * f.weight[..., None], diag, sub)
+            out = {}
+            for name, x in (("diag", diag), ("sub", sub)):
+                entries = torch.nonzero((x != 0).flatten(0, 1).any(0)).flatten()
+                out[name] = (entries, x[..., entries])
+            self._constant_jtj = out
+        return self._constant_jtj
+
+    def linearize(self, state: SmootherState, reuse: Linearization | None = None) -> Linearization:
+        """Cost, Gauss-Newton blocks and gradient at ``state``.
+
+        Args:
+            state: the linearization point.
+            reuse: a linearization of this problem whose block tensors may be overwritten
+                (saves allocating, and on CPU touching, ``2 N n²`` fresh values); it is invalid
+                afterwards.
+        """
         b, num, n = self.batch, self.nodes, self.n
         dtype, device = state.p_l.dtype, state.p_l.device
-        diag = torch.zeros(b, num, n * n, dtype=dtype, device=device)
-        sub = torch.zeros(b, max(num - 1, 0), n * n, dtype=dtype, device=device)
+        t0 = time.perf_counter()
+        constant = self._constant_system(state)
+        if reuse is not None and reuse.diag.dtype == dtype:
+            diag, sub = reuse.diag.view(b, num, n * n).zero_(), reuse.sub.view(b, -1, n * n).zero_()
+            del reuse
+        else:
+            diag, sub = self._zeros_system(dtype, device)
+        for name, target in (("diag", diag), ("sub", sub)):
+            entries, values = constant[name]
+            target.index_copy_(2, entries, values)
+        self.timings["assembly"] += time.perf_counter() - t0
         grad = torch.zeros(b, num, n, dtype=dtype, device=device)
         cost = torch.zeros(b, dtype=dtype, device=device)
         for i, f in enumerate(self.factors):
@@ -245,19 +317,16 @@ class Problem:
             jw = jac * w[..., None]
             _sync(device)
             t1 = time.perf_counter()
+            if not self._constant[i]:
+                self._add_jtj(i, jw, diag, sub)
             m = self._span_nodes(f)
-            jtj = torch.einsum("mri,mrj->mij", jw, jw).reshape(b, m, -1)
             jtr = torch.einsum("mri,mr->mi", jw, rw).reshape(b, m, -1)
             idx = self._index[i]
-            for part, (target, src) in (
-                ("d0", (diag, jtj)), ("d1", (diag, jtj)), ("s", (sub, jtj)),
-                ("g0", (grad, jtr)), ("g1", (grad, jtr)),
-            ):  # fmt: skip
-                if part not in idx:
-                    continue
-                pos, tgt = idx[part]
-                start = 1 if part in ("d1", "g1") else 0
-                target[:, start : start + m].index_add_(2, tgt, src[..., pos])
+            for part, start in (("g0", 0), ("g1", 1)):
+                if part in idx:
+                    pos, tgt = idx[part]
+                    src = jtr if pos is None else jtr[..., pos]
+                    grad[:, start : start + m].index_add_(2, tgt, src)
             _sync(device)
             self.timings["residuals_jacobians"] += t1 - t0
             self.timings["assembly"] += time.perf_counter() - t1

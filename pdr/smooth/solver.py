@@ -5,7 +5,8 @@ Each iteration solves, for every walk b still running,
     (H + λ_b D) δ = -g,     D = clamp(diag(H), min_diagonal, ∞)   (``damping: marquardt``)
                             D = I                                  (``damping: identity``)
 
-by block cyclic reduction (:mod:`pdr.smooth.blocktri`), tries ``x ⊕ δ`` and computes the gain
+by a block-tridiagonal Cholesky factorization (:mod:`pdr.smooth.blocktri`, method chosen by
+``linear_solver``), tries ``x ⊕ δ`` and computes the gain
 ratio ``ρ = (F(x) - F(x ⊕ δ)) / (L(0) - L(δ))`` with the predicted decrease
 ``L(0) - L(δ) = ½ (λ δᵀDδ - gᵀδ)`` (F = ½ Σ ρ(‖r‖²)). The step is accepted where ρ > 0 and λ is
 updated by Nielsen's rule: accepted ``λ ← λ · max(1/3, 1 - (2ρ - 1)³), ν ← 2``; rejected (or
@@ -23,6 +24,10 @@ Stopping rules per walk (F before, F' after an accepted step; ‖·‖ Euclidean
 ftol and xtol are raised to at least 10 ε of the dtype (ε = 2.2e-16 in float64, 1.2e-7 in
 float32): below that the cost and the step are round-off. A failed walk keeps its last finite
 iterate; the solver itself never turns a finite state into NaN.
+
+Memory: with ``"seq"`` the factor overwrites H's blocks (then H is rebuilt, at the same state,
+only after an iteration that accepted no step); every linearization refills the previous one's
+tensors instead of allocating new ones.
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ from enum import IntEnum
 
 import torch
 
-from pdr.smooth.blocktri import blocktri_cholesky
+from pdr.smooth.blocktri import blocktri_cholesky, choose_method
 from pdr.smooth.config import SolverOptions
 from pdr.smooth.problem import Linearization, Problem, _sync
 from pdr.smooth.state import SmootherState
@@ -121,21 +126,32 @@ def levenberg_marquardt(
         for i in torch.nonzero(sel & active).flatten().tolist():
             status[i], reason[i] = st, why
 
+    method = choose_method(options.linear_solver, b, lin.grad.shape[-1], device)
+    overwrite = method == "seq"
+    grad = lin.grad
+    spent: Linearization | None = None  # blocks overwritten by the factor, kept as buffers
     gnorm = lin.grad.abs().flatten(1).amax(-1)
     mark(gnorm <= options.gtol, Status.CONVERGED, "gtol")
     active = active & ~(gnorm <= options.gtol)
     for it in range(options.max_iterations):
         if not bool(active.any()):
             break
+        if lin is None:  # the last factor overwrote H and no step was accepted: rebuild it
+            lin = problem.linearize(state, reuse=spent)
+            spent, grad = None, lin.grad
         t0 = time.perf_counter()
         dmp = _damping_diag(lin, options)
-        # Damp H in place and restore its diagonal exactly afterwards: no second (B, N, n, n).
+        # Damp H in place (no second (B, N, n, n)); "seq" factors it in place (H is lost and
+        # rebuilt where needed), "cr" leaves it and its diagonal is restored exactly.
         diagonal = lin.diag.diagonal(dim1=-2, dim2=-1)
-        undamped = diagonal.clone()
+        undamped = None if overwrite else diagonal.clone()
         diagonal.add_(lam[:, None, None] * dmp)
-        factor = blocktri_cholesky(lin.diag, lin.sub)
+        factor = blocktri_cholesky(lin.diag, lin.sub, method, overwrite=overwrite)
         delta = factor.solve(-lin.grad)
-        diagonal.copy_(undamped)
+        if overwrite:
+            spent, lin = lin, None
+        else:
+            diagonal.copy_(undamped)
         ok = factor.ok & active
         del factor
         delta = torch.where(ok[:, None, None], delta, torch.zeros_like(delta))
@@ -144,7 +160,7 @@ def levenberg_marquardt(
         trial = state.retract(delta)
         new_cost = problem.cost(trial)
         pred = 0.5 * ((lam[:, None, None] * dmp * delta * delta).flatten(1).sum(-1)
-                      - (lin.grad * delta).flatten(1).sum(-1))  # fmt: skip
+                      - (grad * delta).flatten(1).sum(-1))  # fmt: skip
         rho = (cost - new_cost) / torch.where(pred > 0, pred, torch.ones_like(pred))
         accept = ok & torch.isfinite(new_cost) & (pred > 0) & (rho > 0)
         step = torch.linalg.vector_norm(delta.flatten(1), dim=-1)
@@ -167,14 +183,17 @@ def levenberg_marquardt(
         mark(failed, Status.FAILED, "damping exceeded max_damping (singular or diverging)")
         active = active & ~ftol_hit & ~xtol_hit & ~failed
         if bool(accept.any()):
-            lin = None  # free the old blocks before the new ones are assembled
-            lin = problem.linearize(state)
-            gnorm = lin.grad.abs().flatten(1).amax(-1)
+            lin = problem.linearize(state, reuse=lin if lin is not None else spent)
+            spent = None
+            grad = lin.grad
+            gnorm = grad.abs().flatten(1).amax(-1)
             g_hit = active & (gnorm <= options.gtol)
             mark(g_hit, Status.CONVERGED, "gtol")
             active = active & ~g_hit
         if callback is not None:
             callback(IterationInfo(it + 1, cost, step, lam, accept, time.perf_counter() - start))
+    if lin is None:
+        lin = problem.linearize(state, reuse=spent)
     timings = dict(problem.timings)
     timings["linear_solve"] = solve_time
     timings["total"] = time.perf_counter() - start

@@ -2,8 +2,9 @@
 
 At the MAP estimate the Gauss-Newton matrix H = JᵀJ (whitened) is the information matrix of the
 linearized problem; its inverse's diagonal blocks (selected inversion,
-:func:`pdr.smooth.blocktri.blocktri_inverse_diag`, O(N)) are the marginal covariances of each
-node's tangent vector (see :mod:`pdr.smooth.state` for the layout).
+:class:`pdr.smooth.blocktri.BlockTriFactor.marginal_variances`, O(N)) are the marginal
+covariances of each node's tangent vector (see :mod:`pdr.smooth.state` for the layout). Only
+what the reported std need is kept: the diagonal of every block and its 3 × 3 attitude block.
 
 Heading: ``std_yaw = sqrt(j Σ_θθ jᵀ)`` with ``j = ∂ yaw(q ⊗ exp(δθ)) / ∂δθ`` at δθ = 0 (by
 ``torch.func``), i.e. the body-frame attitude covariance mapped through the linearized z-y-x
@@ -18,7 +19,7 @@ import torch
 from torch.func import jacfwd, vmap
 
 from pdr.geometry.quaternion import quat_mul, quat_yaw, so3_exp
-from pdr.smooth.blocktri import blocktri_inverse_diag
+from pdr.smooth.blocktri import MethodChoice, blocktri_cholesky, choose_method
 from pdr.smooth.problem import Linearization
 from pdr.smooth.state import SmootherState, tangent_index
 
@@ -54,22 +55,36 @@ def yaw_jacobian(q_lb: Tensor) -> Tensor:
     return j.reshape(*q_lb.shape[:-1], 3)
 
 
-def marginals(lin: Linearization, state: SmootherState) -> Marginals:
-    """Marginal std of position, heading and every bias from the undamped system ``lin``."""
-    cov, ok = blocktri_inverse_diag(lin.diag, lin.sub)
+def marginals(
+    lin: Linearization, state: SmootherState, method: MethodChoice = "auto", overwrite: bool = False
+) -> Marginals:
+    """Marginal std of position, heading and every bias from the undamped system ``lin``.
+
+    Args:
+        lin: the system at the estimate.
+        state: the estimate.
+        method: the factorization (:func:`pdr.smooth.blocktri.choose_method`; ``"seq"``, the
+            CPU's choice, keeps ``O(N n)`` memory for the result).
+        overwrite: let the factorization overwrite ``lin``'s blocks (no new ``O(N n²)``
+            memory with ``"seq"``); ``lin`` is invalid afterwards.
+    """
+    b, num, n = lin.grad.shape
+    method = choose_method(method, b, n, lin.grad.device)
     k = state.n_sensors
-    var = cov.diagonal(dim1=-2, dim2=-1).clamp(min=0.0)
-    b, n = var.shape[:2]
     iq = tangent_index("q_lb", k)
-    p_th = cov[..., iq : iq + 3, iq : iq + 3]
+    factor = blocktri_cholesky(lin.diag, lin.sub, method, overwrite=overwrite)
+    var, p_th = factor.marginal_variances(slice(iq, iq + 3))
+    ok = factor.ok
+    del factor
+    var = var.clamp(min=0.0)
     j = yaw_jacobian(state.q_lb)
     var_yaw = torch.einsum("...i,...ij,...j->...", j, p_th, j).clamp(min=0.0)
     ig, ia = tangent_index("b_g", k), tangent_index("b_a", k)
     return Marginals(
         p_l=var[..., 0:3].sqrt(),
         yaw=var_yaw.sqrt(),
-        b_g=var[..., ig : ig + 3 * k].reshape(b, n, k, 3).sqrt(),
-        b_a=var[..., ia : ia + 3 * k].reshape(b, n, k, 3).sqrt(),
+        b_g=var[..., ig : ig + 3 * k].reshape(b, num, k, 3).sqrt(),
+        b_a=var[..., ia : ia + 3 * k].reshape(b, num, k, 3).sqrt(),
         ok=ok,
     )
 

@@ -5,6 +5,7 @@ from pdr.smooth.blocktri import (
     blocktri_cholesky,
     blocktri_inverse_diag,
     blocktri_solve,
+    choose_method,
     cyclic_reduction_cholesky,
 )
 
@@ -70,6 +71,44 @@ def test_inverse_blocks_equal_dense_inverse(num, n, dtype, method):
         assert rel_err(inv_sub, ref[:, idx[1:], :, idx[:-1]].transpose(0, 1)) < TOL[dtype]
     cov, ok = blocktri_inverse_diag(diag, sub, method)
     assert torch.equal(cov, inv_diag) and ok.all()
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize(("num", "n"), [(1, 3), (17, 5), (30, 8)])
+def test_marginal_variances_equal_dense_inverse(num, n, method):
+    diag, sub, _ = random_blocktri(3, num, n, torch.float64, seed=num + n)
+    diag[2, num // 2] = -torch.eye(n, dtype=torch.float64)  # walk 2 is not positive definite
+    factor = blocktri_cholesky(diag, sub, method)
+    var, part = factor.marginal_variances(slice(1, 3))
+    ref = torch.linalg.inv(dense(diag[:2], sub[:2])).reshape(2, num, n, num, n)
+    idx = torch.arange(num)
+    cov = ref[:, idx, :, idx].transpose(0, 1)
+    assert factor.ok.tolist() == [True, True, False]
+    assert var.shape == (3, num, n) and part.shape == (3, num, 2, 2)
+    assert rel_err(var[:2], cov.diagonal(dim1=-2, dim2=-1)) < TOL[torch.float64]
+    assert rel_err(part[:2], cov[..., 1:3, 1:3]) < TOL[torch.float64]
+    assert (var[2] == 0).all() and (part[2] == 0).all()
+
+
+def test_sequential_factor_in_place_equals_the_copy():
+    diag, sub, rhs = random_blocktri(2, 9, 4, torch.float64, seed=3)
+    ref = blocktri_cholesky(diag, sub, "seq")
+    d2, s2 = diag.clone(), sub.clone()
+    inplace = blocktri_cholesky(d2, s2, "seq", overwrite=True)
+    assert inplace.r.data_ptr() == d2.data_ptr() and inplace.e.data_ptr() == s2.data_ptr()
+    assert torch.equal(inplace.solve(rhs), ref.solve(rhs))
+    d3, s3 = diag.clone(), sub.clone()
+    blocktri_cholesky(d3, s3, "cr", overwrite=True)
+    assert torch.equal(d3, diag) and torch.equal(s3, sub)
+
+
+def test_auto_method_follows_the_measurements():
+    cpu, gpu = torch.device("cpu"), torch.device("cuda")
+    assert choose_method("auto", 1, 42, cpu) == "seq"
+    assert choose_method("auto", 4, 42, cpu) == "seq"
+    assert choose_method("auto", 1, 210, cpu) == "seq"
+    assert choose_method("auto", 32, 210, gpu) == "cr"
+    assert choose_method("seq", 1, 42, gpu) == "seq" and choose_method("cr", 8, 42, cpu) == "cr"
 
 
 @pytest.mark.parametrize("method", METHODS)

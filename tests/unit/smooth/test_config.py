@@ -17,3 +17,5 @@ def test_unknown_key_and_bad_values_are_errors():
         from_dict(SmootherConfig, {"stance": {"height": "flat"}})
     with pytest.raises(ConfigError, match="must be > 0"):
         from_dict(SmootherConfig, {"sensors": {"sigma_gyr": 0.0}})
+    with pytest.raises(ConfigError, match="linear_solver must be one of"):
+        from_dict(SmootherConfig, {"solver": {"linear_solver": "dense"}})

@@ -137,6 +137,65 @@ def test_soft_stance_scales_pseudo_measurements(truth):
     assert costs[1] == pytest.approx(0.25 * costs[0], rel=1e-12)
 
 
+def test_linear_solver_and_threads_do_not_change_the_result(truth):
+    from pdr.data.walk import ArrayGeometry
+
+    walk, state = truth(ArrayGeometry.single(), n_steps=1, stance_len=20, swing_len=30, seed=6)
+    x0 = _perturbed(state, 6)
+    before = torch.get_num_threads()
+    outs = {}
+    for method, threads in (("cr", 1), ("seq", 0)):
+        solver = SolverOptions(linear_solver=method, num_threads=threads)
+        outs[method] = _solve([walk], x0, SmootherConfig(solver=solver))
+        assert torch.get_num_threads() == before
+    cr, seq = outs["cr"], outs["seq"]
+    assert cr.status == seq.status == [Status.CONVERGED] and cr.iterations == seq.iterations
+    for name in ("p_l", "q_lb", "b_g", "b_a"):
+        a, b = getattr(cr.state, name), getattr(seq.state, name)
+        assert torch.allclose(a, b, rtol=0, atol=1e-9), name
+    # two elimination orders of an H with a condition number of ~1e9: measured 4e-9 (p), 1e-8
+    # (b_a) relative; the bound of test_batch_equals_one_at_a_time
+    for name in ("p_l", "yaw", "b_g", "b_a"):
+        a, b = getattr(cr.std, name), getattr(seq.std, name)
+        assert torch.allclose(a, b, rtol=1e-7, atol=0), name
+
+
+def test_rejected_step_rebuilds_the_factored_system(truth):
+    # "seq" factors H in place; after an iteration without an accepted step (here a non-finite
+    # trial cost, forced once) H is rebuilt at the same state: same path as "cr".
+    from pdr.data.walk import ArrayGeometry
+
+    walk, state = truth(ArrayGeometry.single(), n_steps=1, stance_len=20, swing_len=30, seed=7)
+    batch = to_batch([walk])
+    x0 = _perturbed(state, 7)
+    runs = {}
+    for method in ("cr", "seq"):
+        problem = build_problem(
+            batch, batch.stance, torch.tensor([G], dtype=DT), x0.q_lb[:, 0], EXACT
+        )
+        cost, calls = problem.cost, []
+
+        def spoiled(trial, cost=cost, calls=calls):
+            calls.append(1)
+            return torch.full_like(cost(trial), float("inf")) if len(calls) == 2 else cost(trial)
+
+        problem.cost = spoiled
+        accepted = []
+        options = dataclasses.replace(EXACT.solver, linear_solver=method)
+        res = levenberg_marquardt(
+            problem, x0, options, lambda i, a=accepted: a.append(bool(i.accepted))
+        )
+        assert accepted[:3] == [True, False, True] and res.status == [Status.CONVERGED]
+        fresh = problem.linearize(res.state)
+        assert torch.equal(res.linearization.diag, fresh.diag)
+        assert torch.equal(res.linearization.grad, fresh.grad)
+        runs[method] = res
+    assert runs["cr"].iterations == runs["seq"].iterations
+    for name in ("p_l", "q_lb", "b_a"):
+        a, b = getattr(runs["cr"].state, name), getattr(runs["seq"].state, name)
+        assert torch.allclose(a, b, rtol=0, atol=1e-9), name
+
+
 def test_robust_loss_down_weights_an_outlier(truth, array):
     walk, state = truth(array, n_steps=1, stance_len=20, swing_len=40, seed=4)
     bad = walk.acc.copy()
