@@ -1,0 +1,230 @@
+"""Evaluation on the public real datasets: the smoother and the EKF against the sources' results.
+
+Run it as ``python -m pdr.bench.datasets pyshoe|koroglu [--config FILE] [--walks train|val|all]
+[--json OUT]``. It prints one row per walk and the medians, and writes the same as JSON.
+
+* ``pyshoe``: the 38 VICON walks of ``shared/data/pyshoe_vicon`` (single LORD MicroStrain IMU on
+  a shoe, 200 Hz, dense VICON positions), with the stance labels that come with them (pyshoe's
+  best detector for each trial, its threshold grid-searched against VICON). Metric: pyshoe's 2-D
+  ARMSE (:func:`pdr.metrics.armse_2d`), beside the walk's ``source_best_error_m`` (pyshoe's
+  ZUPT-EKF with the same per-trial tuned detector). ``--walks`` picks
+  :data:`pdr.detect.scores.PYSHOE_TRAIN` (30 walks), :data:`~pdr.detect.scores.PYSHOE_VALIDATION`
+  (8) or all.
+* ``koroglu``: the 5 hallway walks of ``shared/data/koroglu_gx5_raw`` (single GX5-25, no stance
+  labels, footprint positions at stride ends only). Stance from ``--detector`` (default
+  ``learned``). Metric: RMSE at the footprints after SE(2) alignment (``ate_rmse_2d_m`` of
+  :func:`pdr.metrics.evaluate`); the source publishes no per-walk error for these walks.
+
+Both estimators get the same stance mask. The smoother solves walks in batches of
+``--batch-size`` walks of similar length (the pyshoe and koroglu walks are all K = 1).
+
+JSON (schema ``"pdr-datasets/1"``)::
+
+    {"schema": "pdr-datasets/1", "dataset": str, "walks": str, "config": str | null,
+     "detector": str | null, "rows": [{"walk": str, "duration_s": float, "stance_frac": float,
+        "smoother_m": float | null, "ekf_m": float | null, "source_m": float | null,
+        "metric": "armse_2d_m" | "ate_rmse_2d_m", "iterations": int, "status": str,
+        "smoother_s": float}],
+     "median": {"smoother_m": float, "ekf_m": float, "source_m": float | null}}
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from pdr.config import load_config
+from pdr.data.atomic import write_text_atomic
+from pdr.data.io import read_walk
+from pdr.data.walk import Walk
+from pdr.detect.registry import detect_stance
+from pdr.detect.scores import PYSHOE_TRAIN, PYSHOE_VALIDATION, PYSHOE_WALKS
+from pdr.ekf import ekf_trajectory
+from pdr.metrics import evaluate
+from pdr.resources import project_root
+from pdr.smooth.api import smooth
+from pdr.smooth.config import SmootherConfig
+
+#: Metric of each dataset (a key of :func:`pdr.metrics.evaluate`'s dict).
+METRIC = {"pyshoe": "armse_2d_m", "koroglu": "ate_rmse_2d_m"}
+_DIRS = {"pyshoe": "pyshoe_vicon", "koroglu": "koroglu_gx5_raw"}
+
+
+def data_root() -> Path:
+    """``shared/data`` beside the repository."""
+    return project_root().parent / "shared" / "data"
+
+
+def walk_names(dataset: str, walks: str = "all", root: Path | None = None) -> list[str]:
+    """Directory names of a dataset's walks; ``walks`` is ``train``, ``val`` or ``all``."""
+    if dataset == "pyshoe":
+        return list({"train": PYSHOE_TRAIN, "val": PYSHOE_VALIDATION, "all": PYSHOE_WALKS}[walks])
+    if walks != "all":
+        raise ValueError(f"{dataset} has no train/val split; use --walks all")
+    return sorted(p.name for p in ((root or data_root()) / _DIRS[dataset]).iterdir() if p.is_dir())
+
+
+def load_walks(dataset: str, names: Sequence[str], root: Path | None = None) -> list[Walk]:
+    """Read walks of ``dataset`` (the sampling warnings of the pyshoe walks are silenced)."""
+    base = (root or data_root()) / _DIRS[dataset]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return [read_walk(base / n) for n in names]
+
+
+def stance_masks(walks: Sequence[Walk], detector: str | None) -> list[np.ndarray]:
+    """The walks' labels (``detector`` None) or the masks of a detector."""
+    if detector is None:
+        return [np.asarray(w.stance, dtype=bool) for w in walks]
+    return [detect_stance(w, detector).stance for w in walks]
+
+
+def _metric(walk: Walk, p_l: np.ndarray, metric: str, traj) -> float | None:
+    if not np.isfinite(p_l).all():
+        return None
+    return evaluate(walk, traj)[metric]
+
+
+def run_smoother(
+    walks: Sequence[Walk],
+    stances: Sequence[np.ndarray],
+    config: SmootherConfig,
+    metric: str,
+    batch_size: int = 8,
+) -> list[dict]:
+    """Smooth the walks in batches of similar length; per walk its error, iterations, status.
+
+    Args:
+        walks: the walks (one geometry).
+        stances: ``(T,)`` bool per walk.
+        config: the smoother's settings.
+        metric: a key of :func:`pdr.metrics.evaluate`'s dict.
+        batch_size: walks per :func:`pdr.smooth.api.smooth` call.
+
+    Returns:
+        One dict per walk, in the order given: ``smoother_m``, ``iterations``, ``status``,
+        ``smoother_s`` (wall time of its batch).
+    """
+    order = sorted(range(len(walks)), key=lambda i: walks[i].n_samples)
+    out: list[dict] = [{} for _ in walks]
+    for start in range(0, len(order), batch_size):
+        idx = order[start : start + batch_size]
+        t0 = time.perf_counter()
+        res = smooth([walks[i] for i in idx], [stances[i] for i in idx], config)
+        wall = time.perf_counter() - t0
+        for i, r in zip(idx, res, strict=True):
+            traj = r.trajectory
+            out[i] = {
+                "smoother_m": _metric(walks[i], traj.p_l, metric, traj),
+                "iterations": r.iterations,
+                "status": str(r.status.name if hasattr(r.status, "name") else r.status),
+                "smoother_s": wall,
+            }
+    return out
+
+
+def run_ekf(walks: Sequence[Walk], stances: Sequence[np.ndarray], metric: str) -> list[float]:
+    """The EKF's error on every walk (:func:`pdr.ekf.ekf_trajectory`, default settings)."""
+    out = []
+    for w, s in zip(walks, stances, strict=True):
+        traj = ekf_trajectory(w, s)
+        out.append(_metric(w, traj.p_l, metric, traj))
+    return out
+
+
+def _median(values: Sequence[float | None]) -> float | None:
+    v = [x for x in values if x is not None]
+    return float(np.median(v)) if v else None
+
+
+def evaluate_dataset(
+    dataset: str,
+    walks: str = "all",
+    config: SmootherConfig | None = None,
+    detector: str | None = None,
+    batch_size: int = 8,
+    root: Path | None = None,
+    names: Sequence[str] | None = None,
+) -> dict:
+    """Smoother, EKF and source on a dataset's walks (the JSON of the module docstring).
+
+    Args:
+        dataset: ``pyshoe`` or ``koroglu``.
+        walks: ``train``, ``val`` or ``all``.
+        config: smoother settings; None = defaults.
+        detector: stance detector; None = the walks' labels (pyshoe), ``learned`` for koroglu.
+        batch_size: walks per smoother call.
+        root: ``shared/data``; None = beside the repository.
+        names: walk directory names, overriding ``walks``.
+    """
+    if dataset == "koroglu" and detector is None:
+        detector = "learned"
+    names = list(names) if names is not None else walk_names(dataset, walks, root)
+    ws = load_walks(dataset, names, root)
+    stances = stance_masks(ws, detector)
+    cfg = config or SmootherConfig()
+    metric = METRIC[dataset]
+    sm = run_smoother(ws, stances, cfg, metric, batch_size)
+    ek = run_ekf(ws, stances, metric)
+    rows = []
+    for w, s, r, e in zip(ws, stances, sm, ek, strict=True):
+        src = w.meta.get("source_best_error_m")
+        rows.append({"walk": w.name, "duration_s": w.duration, "stance_frac": float(s.mean()),
+                     **r, "ekf_m": e, "source_m": src, "metric": metric})  # fmt: skip
+    median = {k: _median([r[k] for r in rows]) for k in ("smoother_m", "ekf_m", "source_m")}
+    return {"schema": "pdr-datasets/1", "dataset": dataset, "walks": walks, "detector": detector,
+            "rows": rows, "median": median}  # fmt: skip
+
+
+def _fmt(x: float | None) -> str:
+    return "   -  " if x is None or not math.isfinite(x) else f"{x:6.3f}"
+
+
+def format_table(result: dict) -> str:
+    """The per-walk table and the medians, as Markdown."""
+    lines = [
+        f"| walk | s | stance | smoother {result['rows'][0]['metric']} | EKF | source | it |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in result["rows"]:
+        lines.append(
+            f"| {r['walk']} | {r['duration_s']:.1f} | {r['stance_frac']:.2f} | "
+            f"{_fmt(r['smoother_m'])} | {_fmt(r['ekf_m'])} | {_fmt(r['source_m'])} | "
+            f"{r['iterations']} |"
+        )
+    m = result["median"]
+    lines.append(
+        f"| **median** ({len(result['rows'])}) | | | {_fmt(m['smoother_m'])} | "
+        f"{_fmt(m['ekf_m'])} | {_fmt(m.get('source_m'))} | |"
+    )
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line: see the module docstring."""
+    ap = argparse.ArgumentParser(prog="python -m pdr.bench.datasets", description=__doc__)
+    ap.add_argument("dataset", choices=sorted(METRIC))
+    ap.add_argument("--config", type=Path, help="smoother YAML (default: defaults)")
+    ap.add_argument("--walks", choices=("train", "val", "all"), default="all")
+    ap.add_argument("--detector", help="stance detector instead of the labels")
+    ap.add_argument("--batch-size", type=int, default=8)
+    ap.add_argument("--json", type=Path, help="write the result here")
+    args = ap.parse_args(argv)
+    cfg = load_config(SmootherConfig, args.config)
+    result = evaluate_dataset(args.dataset, args.walks, cfg, args.detector, args.batch_size)
+    result["config"] = None if args.config is None else str(args.config)
+    print(format_table(result))
+    if args.json is not None:
+        write_text_atomic(args.json, json.dumps(result, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

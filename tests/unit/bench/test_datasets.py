@@ -1,0 +1,52 @@
+"""The real-data harness on one short pyshoe walk (cut to its first seconds to stay fast)."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+
+import pytest
+
+from pdr.bench import datasets
+from pdr.config import load_config
+from pdr.data.resample import crop
+from pdr.metrics import armse_2d
+from pdr.resources import config_path
+from pdr.smooth.config import SmootherConfig
+
+WALK = "2018-02-22-10-10-56"  # the shortest training walk (16 s)
+
+
+def test_split_names():
+    train = datasets.walk_names("pyshoe", "train")
+    val = datasets.walk_names("pyshoe", "val")
+    assert len(train) == 30 and len(val) == 8 and not set(train) & set(val)
+    assert sorted(train + val) == datasets.walk_names("pyshoe", "all")
+    with pytest.raises(ValueError):
+        datasets.walk_names("koroglu", "train")
+
+
+def test_real_config_loads():
+    cfg = load_config(SmootherConfig, config_path("smoother", "real-single-imu.yaml"))
+    assert cfg.stance.sigma_angular_rate > SmootherConfig().stance.sigma_angular_rate
+
+
+def test_one_short_walk(shared_data, tmp_path):
+    (walk,) = datasets.load_walks("pyshoe", [WALK], shared_data)
+    walk = crop(walk, 0.0, 6.0)
+    (stance,) = datasets.stance_masks([walk], None)
+    cfg = load_config(SmootherConfig, config_path("smoother", "real-single-imu.yaml"))
+    cfg = replace(cfg, solver=replace(cfg.solver, max_iterations=3))
+    (row,) = datasets.run_smoother([walk], [stance], cfg, "armse_2d_m")
+    (ekf,) = datasets.run_ekf([walk], [stance], "armse_2d_m")
+    assert row["iterations"] <= 3 and math.isfinite(row["smoother_m"]) and math.isfinite(ekf)
+    # a few cm over 6 s of walking: far below the walk's extent (a broken frame gives metres)
+    extent = armse_2d(0.0 * walk.ref_p, walk.ref_p)
+    assert row["smoother_m"] < 0.25 * extent and ekf < 0.25 * extent
+    rec = {"walk": walk.name, "duration_s": walk.duration, "stance_frac": float(stance.mean()),
+           **row, "ekf_m": ekf, "source_m": None, "metric": "armse_2d_m"}  # fmt: skip
+    result = {"rows": [rec], "median": {"smoother_m": row["smoother_m"], "ekf_m": ekf}}
+    table = datasets.format_table(result)
+    assert WALK in table and f"{row['smoother_m']:6.3f}" in table
+    assert json.loads(json.dumps(result))["rows"][0]["iterations"] == row["iterations"]
