@@ -27,8 +27,11 @@ def array_from_dict(data: dict, source: str = "array.json") -> ArrayGeometry:
     for i, s in enumerate(sensors):
         where = f"sensors[{i}]"
         if s.get("id", i) != i:
-            raise WalkFormatError(source, f"{where}: id {s.get('id')} where {i} was expected "
-                                  "(sensors are listed in order 0..K-1)")
+            raise WalkFormatError(
+                source,
+                f"{where}: id {s.get('id')} where {i} was expected "
+                "(sensors are listed in order 0..K-1)",
+            )
         try:
             p = np.asarray(s["p_B"], dtype=float)
             r = np.asarray(s["R_SB"], dtype=float)
@@ -42,8 +45,9 @@ def array_from_dict(data: dict, source: str = "array.json") -> ArrayGeometry:
             raise WalkFormatError(source, f"{where}: p_B and R_SB must be finite")
         if np.abs(r.T @ r - np.eye(3)).max() > _ROT_TOL or abs(np.linalg.det(r) - 1) > _ROT_TOL:
             raise WalkFormatError(
-                source, f"{where}: R_SB is not a proper rotation (RᵀR = I, det R = +1): "
-                f"det = {np.linalg.det(r):.6g}"
+                source,
+                f"{where}: R_SB is not a proper rotation (RᵀR = I, det R = +1): "
+                f"det = {np.linalg.det(r):.6g}",
             )
         p_b.append(p)
         r_sb.append(r)

@@ -103,6 +103,7 @@ class Walk:
 
     def select(self, index: np.ndarray | slice) -> Walk:
         """A walk with only the samples ``index`` (a slice or an index/boolean array)."""
+
         def take(a):
             return None if a is None else a[index]
 
