@@ -676,8 +676,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """``--quick``, ``--json FILE``, ``--threads``, ``--only``, ``--device``."""
     parser.add_argument("--quick", action="store_true", help="a smoke run of about a minute")
     parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
-    parser.add_argument("--threads", type=int, default=torch.get_num_threads(),
-                        help="torch threads (default: torch's default here)")  # fmt: skip
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch threads (default 1, as the smoother)")  # fmt: skip
     parser.add_argument("--only", nargs="+", choices=SECTIONS, metavar="SECTION",
                         help=f"sections to run, of {', '.join(SECTIONS)} (default: all but "
                         "profile)")  # fmt: skip
