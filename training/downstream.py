@@ -231,6 +231,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--detector", default="learned", help="learned or an .onnx path")
     parser.add_argument("--data-dir", default=None, help="pyshoe_vicon folder")
+    parser.add_argument(
+        "--smoother-config", default=None,
+        help="smoother YAML (default configs/smoother/default.yaml; real walks with detected "
+        "stance: configs/smoother/real-single-imu.yaml)",
+    )  # fmt: skip
     parser.add_argument("--out", default=None, help="JSON output file")
     args = parser.parse_args(argv)
     estimators = [e for e in args.estimators.split(",") if e]
@@ -245,7 +250,12 @@ def main(argv: list[str] | None = None) -> int:
     else:
         val = read_walks(val_dirs)
         walks = val if args.walks == "val" else sorted(val + train, key=lambda w: w.name)
-    result = evaluate_downstream(walks, train, estimators, args.detector)
+    smoother_config = None
+    if args.smoother_config:
+        from pdr.smooth.config import SmootherConfig
+
+        smoother_config = load_config(SmootherConfig, args.smoother_config)
+    result = evaluate_downstream(walks, train, estimators, args.detector, smoother_config)
     result["walk_set"] = args.walks
     print(table(result, estimators))
     print(f"SHOE threshold (tuned on the training walks): {result['shoe_threshold']:.4g}")
