@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 import torch
 
-# Small-block kernels: one intra-op thread is faster, and far faster on a busy machine
-# (see pdr.cli.main._limit_torch_threads); the CLI does the same.
+# Small-block kernels: one intra-op thread is faster, and far faster on a busy machine; the
+# smoother does the same by itself (solver.num_threads, configs/smoother/default.yaml).
 torch.set_num_threads(int(os.environ.get("PDR_NUM_THREADS", "1")))
 
 REPO = Path(__file__).resolve().parents[1]

@@ -1,6 +1,6 @@
 """Benchmark of the block-tridiagonal solve (:mod:`pdr.smooth.blocktri`) against SuperLU.
 
-Run it as ``pdr bench`` (see :mod:`pdr.cli.cmd_bench`) or ``python -m pdr.bench.blocktri_bench``.
+Run it as ``pdr bench --only solve`` (see :mod:`pdr.cli.cmd_bench`).
 The test matrices are random SPD block-tridiagonal ones of the smoother's shape (``n`` = 18 + 6K
 tangent dimensions per node, ``N`` nodes, ``B`` walks), strictly block diagonally dominant; the
 time of a direct solve does not depend on the values. One "solve" is factorization plus one
@@ -52,8 +52,6 @@ JSON written by ``--json FILE`` (schema ``"pdr-bench/1"``)::
 
 from __future__ import annotations
 
-import argparse
-import json
 import multiprocessing
 import os
 import platform
@@ -70,7 +68,6 @@ import scipy.sparse
 import scipy.sparse.linalg
 import torch
 
-from pdr.data.atomic import write_text_atomic
 from pdr.errors import PdrError
 from pdr.smooth.blocktri import Method, blocktri_cholesky
 
@@ -358,16 +355,6 @@ def format_record(r: Record) -> str:
     return line
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The options shared by ``pdr bench`` and ``python -m pdr.bench.blocktri_bench``."""
-    parser.add_argument("--quick", action="store_true", help="a smoke run of about a minute")
-    parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
-    parser.add_argument(
-        "--threads", type=int, default=1, help="torch threads (default 1, as SuperLU)"
-    )
-    parser.add_argument("--device", default="cpu", help="torch device of our solver (cpu, cuda)")
-
-
 def solve_device(name: str) -> torch.device:
     """``--device`` as a torch device; PdrError where it is unknown or absent."""
     try:
@@ -377,20 +364,3 @@ def solve_device(name: str) -> torch.device:
     if device.type == "cuda" and not torch.cuda.is_available():
         raise PdrError("--device cuda: no CUDA device is available")
     return device
-
-
-def main(args: argparse.Namespace) -> int:
-    """Run, print each case as it ends, write ``--json``."""
-    device = solve_device(args.device)
-    if args.threads < 1:
-        raise PdrError(f"--threads must be at least 1, not {args.threads}")
-    result = run_all(args.quick, args.threads, device, print)
-    if args.json:
-        write_text_atomic(args.json, json.dumps(result, indent=1) + "\n")
-    return 0
-
-
-if __name__ == "__main__":
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_arguments(p)
-    sys.exit(main(p.parse_args()))

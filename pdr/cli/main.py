@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import os
 import pkgutil
 import sys
 import warnings
@@ -37,19 +36,6 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
-def _limit_torch_threads() -> None:
-    """Run torch's CPU kernels on ``PDR_NUM_THREADS`` threads (default 1).
-
-    The smoother and detectors work on many small (n × n, n ≈ 24–210) blocks, where intra-op
-    threads do not pay; on a machine whose cores are busy, spinning OpenMP threads made the
-    block-tridiagonal solve 20–40× slower with 2 threads than with 1 (measured on the 2-core
-    development machine). Only applied when the subcommand has imported torch.
-    """
-    torch = sys.modules.get("torch")
-    if torch is not None:
-        torch.set_num_threads(int(os.environ.get("PDR_NUM_THREADS", "1")))
-
-
 def _show_warning(message, category, filename, lineno, file=None, line=None):
     print(f"pdr: warning: {message}", file=sys.stderr)
 
@@ -60,7 +46,6 @@ def main(argv: list[str] | None = None) -> int:
     first = next((a for a in argv if not a.startswith("-")), None)
     only = first if first in _subcommand_names() else None
     args = build_parser(only).parse_args(argv)
-    _limit_torch_threads()
     with warnings.catch_warnings():
         warnings.showwarning = _show_warning
         try:
