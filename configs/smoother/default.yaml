@@ -18,6 +18,7 @@ dynamics:                  # section IV-D
 stance:                    # pseudo-measurements at stance samples, eqs 9-11
   sigma_velocity: 0.003    # m/s
   sigma_angular_rate: 0.003 # rad/s
+  angular_rate: true       # apply zero angular rate (eq 10) at all
   sigma_height: 0.01       # m
   height: zero             # zero (flat floor) | equal (constant within each stance) | off
 prior:                     # first state (gauge) and weak priors on the first biases (around 0)

@@ -30,7 +30,7 @@ from pdr.smooth.config import SmootherConfig
 from pdr.smooth.problem import build_problem
 from pdr.smooth.solver import IterationInfo, Status, levenberg_marquardt
 from pdr.smooth.state import SmootherState
-from pdr.smooth.uncertainty import Marginals, determination, marginals
+from pdr.smooth.uncertainty import Marginals, determination, marginals, system_factor
 
 Tensor = torch.Tensor
 
@@ -198,8 +198,9 @@ def _smooth_batch(
     problem = build_problem(batch, stance, gravity, q_ref, cfg)
     res = levenberg_marquardt(problem, x0, cfg.solver, callback)
     start = time.perf_counter()
-    # the system is not needed afterwards: factor it in place
-    std = marginals(res.linearization, res.state, cfg.solver.linear_solver, overwrite=True)
+    factor = res.last_factor or system_factor(res.linearization, cfg.solver.linear_solver)
+    std = marginals(factor, res.state)
+    del factor
     ratio, weak = {}, {}
     for name, sigma, s in (("b_g", cfg.prior.sigma_bias_gyr, std.b_g),
                            ("b_a", cfg.prior.sigma_bias_acc, std.b_a)):  # fmt: skip

@@ -78,6 +78,8 @@ class StanceModel:
     Attributes:
         sigma_velocity: m/s, zero velocity (eq 9).
         sigma_angular_rate: rad/s, zero angular rate (eq 10).
+        angular_rate: apply eq 10 at all; off for real stance labels in which the foot still
+            rolls (a roll-over held at zero rate turns into gyro bias).
         sigma_height: m, zero height (eq 11) or equal height between consecutive stance samples.
         height: ``"zero"`` (flat floor at z = 0, eq 11), ``"equal"`` (p_z constant within each
             stance phase: stairs, ramps) or ``"off"``.
@@ -85,6 +87,7 @@ class StanceModel:
 
     sigma_velocity: float = 0.003
     sigma_angular_rate: float = 0.003
+    angular_rate: bool = True
     sigma_height: float = 0.01
     height: HeightMode = "zero"
 

@@ -425,13 +425,15 @@ def build_problem(
             (v("alpha_b"), v("alpha_b", 1))),
     ]  # fmt: skip
     w_st = torch.sqrt(stance.clamp(0.0, 1.0)) * fmask
-    factors += [
+    factors.append(
         Factor("zero_velocity", functools.partial(F.zero_velocity, sigma=cfg_z.sigma_velocity),
-               (v("v_l"),), (), rows(w_st[..., None] * ones3, 1), "node", linear=True),
-        Factor("zero_angular_rate",
-               functools.partial(F.zero_angular_rate, sigma=cfg_z.sigma_angular_rate),
-               (v("omega_b"),), (), rows(w_st[..., None] * ones3, 1), "node", linear=True),
-    ]  # fmt: skip
+               (v("v_l"),), (), rows(w_st[..., None] * ones3, 1), "node", linear=True))  # fmt: skip
+    if cfg_z.angular_rate:
+        factors.append(Factor(
+            "zero_angular_rate",
+            functools.partial(F.zero_angular_rate, sigma=cfg_z.sigma_angular_rate),
+            (v("omega_b"),), (), rows(w_st[..., None] * ones3, 1), "node",
+            linear=True))  # fmt: skip
     if cfg_z.height == "zero":
         factors.append(Factor(
             "zero_height", functools.partial(F.zero_height, sigma=cfg_z.sigma_height),

@@ -28,6 +28,12 @@ iterate; the solver itself never turns a finite state into NaN.
 Memory: with ``"seq"`` the factor overwrites H's blocks (then H is rebuilt, at the same state,
 only after an iteration that accepted no step); every linearization refills the previous one's
 tensors instead of allocating new ones.
+
+The last factorization is kept for the marginals (:mod:`pdr.smooth.uncertainty`) instead of a
+final linearization and factorization when every walk converged and every walk's last damping
+was ``λ ≤`` :data:`REUSE_DAMPING` with ``damping: marquardt``: that factor is of
+``H(x) + λ diag(H(x))`` at the iterate x before the last (converged, so negligibly small)
+step, which changes the marginal variances by a relative ``O(λ)`` plus the step's effect on J.
 """
 
 from __future__ import annotations
@@ -39,12 +45,15 @@ from enum import IntEnum
 
 import torch
 
-from pdr.smooth.blocktri import blocktri_cholesky, choose_method
+from pdr.smooth.blocktri import BlockTriFactor, blocktri_cholesky, choose_method
 from pdr.smooth.config import SolverOptions
 from pdr.smooth.problem import Linearization, Problem, _sync
 from pdr.smooth.state import SmootherState
 
 Tensor = torch.Tensor
+
+#: Largest Marquardt damping λ at which the last factor of ``H + λ diag(H)`` stands in for H's.
+REUSE_DAMPING = 1e-9
 
 
 class Status(IntEnum):
@@ -77,7 +86,10 @@ class SolverResult:
         reason: per walk, which rule ended it (``"ftol"``, ``"xtol"``, ``"gtol"``, …).
         iterations: per walk, LM iterations taken.
         cost_history: per walk, the cost at the start and after every accepted step.
-        linearization: the (undamped) system at the returned state.
+        linearization: the (undamped) system at the returned state, or None where
+            ``last_factor`` is given instead.
+        last_factor: the factor of the last damped system, kept for the marginals when every
+            walk converged with damping ≤ :data:`REUSE_DAMPING` (module docstring), else None.
         timings: seconds: ``residuals_jacobians``, ``assembly``, ``linear_solve``, ``total``.
     """
 
@@ -86,7 +98,8 @@ class SolverResult:
     reason: list[str]
     iterations: list[int]
     cost_history: list[list[float]]
-    linearization: Linearization
+    linearization: Linearization | None
+    last_factor: BlockTriFactor | None = None
     timings: dict[str, float] = field(default_factory=dict)
 
 
@@ -130,6 +143,7 @@ def levenberg_marquardt(
     overwrite = method == "seq"
     grad = lin.grad
     spent: Linearization | None = None  # blocks overwritten by the factor, kept as buffers
+    last_factor: BlockTriFactor | None = None
     gnorm = lin.grad.abs().flatten(1).amax(-1)
     mark(gnorm <= options.gtol, Status.CONVERGED, "gtol")
     active = active & ~(gnorm <= options.gtol)
@@ -153,7 +167,7 @@ def levenberg_marquardt(
         else:
             diagonal.copy_(undamped)
         ok = factor.ok & active
-        del factor
+        lam_factor = lam
         delta = torch.where(ok[:, None, None], delta, torch.zeros_like(delta))
         _sync(device)
         solve_time += time.perf_counter() - t0
@@ -182,7 +196,11 @@ def levenberg_marquardt(
         failed = active & ~accept & (lam > options.max_damping)
         mark(failed, Status.FAILED, "damping exceeded max_damping (singular or diverging)")
         active = active & ~ftol_hit & ~xtol_hit & ~failed
-        if bool(accept.any()):
+        finished = not bool(active.any()) or it + 1 == options.max_iterations
+        if finished and _reusable(status, lam_factor, options):
+            last_factor = factor
+        del factor
+        if last_factor is None and bool(accept.any()):
             lin = problem.linearize(state, reuse=lin if lin is not None else spent)
             spent = None
             grad = lin.grad
@@ -192,9 +210,17 @@ def levenberg_marquardt(
             active = active & ~g_hit
         if callback is not None:
             callback(IterationInfo(it + 1, cost, step, lam, accept, time.perf_counter() - start))
-    if lin is None:
+    if last_factor is not None:
+        lin = None  # stale (cr: at the iterate before the last step) or overwritten (seq)
+    elif lin is None:
         lin = problem.linearize(state, reuse=spent)
     timings = dict(problem.timings)
     timings["linear_solve"] = solve_time
     timings["total"] = time.perf_counter() - start
-    return SolverResult(state, status, reason, iterations, history, lin, timings)
+    return SolverResult(state, status, reason, iterations, history, lin, last_factor, timings)
+
+
+def _reusable(status: list[Status], lam: Tensor, options: SolverOptions) -> bool:
+    """Whether the last factor may stand in for the final system's (module docstring)."""
+    converged = all(s == Status.CONVERGED for s in status)
+    return converged and options.damping == "marquardt" and bool((lam <= REUSE_DAMPING).all())

@@ -19,7 +19,7 @@ import torch
 from torch.func import jacfwd, vmap
 
 from pdr.geometry.quaternion import quat_mul, quat_yaw, so3_exp
-from pdr.smooth.blocktri import MethodChoice, blocktri_cholesky, choose_method
+from pdr.smooth.blocktri import BlockTriFactor, MethodChoice, blocktri_cholesky, choose_method
 from pdr.smooth.problem import Linearization
 from pdr.smooth.state import SmootherState, tangent_index
 
@@ -55,27 +55,27 @@ def yaw_jacobian(q_lb: Tensor) -> Tensor:
     return j.reshape(*q_lb.shape[:-1], 3)
 
 
-def marginals(
-    lin: Linearization, state: SmootherState, method: MethodChoice = "auto", overwrite: bool = False
-) -> Marginals:
-    """Marginal std of position, heading and every bias from the undamped system ``lin``.
+def system_factor(lin: Linearization, method: MethodChoice = "auto") -> BlockTriFactor:
+    """Cholesky factor of the undamped system ``lin``, formed in place (``lin`` is spent)."""
+    b, _, n = lin.grad.shape
+    return blocktri_cholesky(lin.diag, lin.sub, choose_method(method, b, n, lin.grad.device),
+                             overwrite=True)  # fmt: skip
+
+
+def marginals(factor: BlockTriFactor, state: SmootherState) -> Marginals:
+    """Marginal std of position, heading and every bias from the factor of H at the estimate.
 
     Args:
-        lin: the system at the estimate.
+        factor: :func:`system_factor` of the system at the estimate, or the solver's
+            ``last_factor`` (:mod:`pdr.smooth.solver`); ``"seq"``, the CPU's choice, needs
+            ``O(N n)`` memory for the result.
         state: the estimate.
-        method: the factorization (:func:`pdr.smooth.blocktri.choose_method`; ``"seq"``, the
-            CPU's choice, keeps ``O(N n)`` memory for the result).
-        overwrite: let the factorization overwrite ``lin``'s blocks (no new ``O(N n²)``
-            memory with ``"seq"``); ``lin`` is invalid afterwards.
     """
-    b, num, n = lin.grad.shape
-    method = choose_method(method, b, n, lin.grad.device)
+    b, num = state.p_l.shape[:2]
     k = state.n_sensors
     iq = tangent_index("q_lb", k)
-    factor = blocktri_cholesky(lin.diag, lin.sub, method, overwrite=overwrite)
     var, p_th = factor.marginal_variances(slice(iq, iq + 3))
     ok = factor.ok
-    del factor
     var = var.clamp(min=0.0)
     j = yaw_jacobian(state.q_lb)
     var_yaw = torch.einsum("...i,...ij,...j->...", j, p_th, j).clamp(min=0.0)

@@ -16,10 +16,12 @@ from pdr.smooth.config import (
     Robust,
     SmootherConfig,
     SolverOptions,
+    StanceModel,
 )
 from pdr.smooth.problem import build_problem
 from pdr.smooth.solver import Status, levenberg_marquardt
 from pdr.smooth.state import SmootherState
+from pdr.smooth.uncertainty import marginals, system_factor
 
 DT = torch.float64
 G = 9.81
@@ -137,6 +139,25 @@ def test_soft_stance_scales_pseudo_measurements(truth):
     assert costs[1] == pytest.approx(0.25 * costs[0], rel=1e-12)
 
 
+def test_zero_angular_rate_switch(truth):
+    # stance.angular_rate false drops eq 10 altogether; the cost then ignores a spinning stance
+    from pdr.data.walk import ArrayGeometry
+
+    walk, state = truth(ArrayGeometry.single(), n_steps=1, stance_len=5, swing_len=5)
+    batch = to_batch([walk])
+    spinning = dataclasses.replace(state, omega_b=state.omega_b + 1.0)
+    costs = {}
+    for on in (True, False):
+        cfg = SmootherConfig(stance=StanceModel(angular_rate=on))
+        problem = build_problem(
+            batch, batch.stance, torch.tensor([G], dtype=DT), state.q_lb[:, 0], cfg
+        )
+        names = [f.name for f in problem.factors]
+        assert ("zero_angular_rate" in names) == on
+        costs[on] = float(problem.cost(spinning)[0] - problem.cost(state)[0])
+    assert costs[True] > costs[False] > 0
+
+
 def test_linear_solver_and_threads_do_not_change_the_result(truth):
     from pdr.data.walk import ArrayGeometry
 
@@ -186,9 +207,14 @@ def test_rejected_step_rebuilds_the_factored_system(truth):
             problem, x0, options, lambda i, a=accepted: a.append(bool(i.accepted))
         )
         assert accepted[:3] == [True, False, True] and res.status == [Status.CONVERGED]
-        fresh = problem.linearize(res.state)
-        assert torch.equal(res.linearization.diag, fresh.diag)
-        assert torch.equal(res.linearization.grad, fresh.grad)
+        # converged with a tiny damping: the last factor is kept for the marginals, and they
+        # equal those of the system rebuilt at the returned state
+        assert res.linearization is None and res.last_factor is not None
+        kept = marginals(res.last_factor, res.state)
+        fresh = marginals(system_factor(problem.linearize(res.state), method), res.state)
+        for name in ("p_l", "yaw", "b_g", "b_a"):
+            a, b = getattr(kept, name), getattr(fresh, name)
+            assert torch.allclose(a, b, rtol=1e-6, atol=0), name
         runs[method] = res
     assert runs["cr"].iterations == runs["seq"].iterations
     for name in ("p_l", "q_lb", "b_a"):
@@ -261,3 +287,19 @@ def test_float32_runs_the_same_code():
     assert low.status == Status.CONVERGED and ref.status == Status.CONVERGED
     assert np.isfinite(low.trajectory.p_l).all()
     assert np.abs(low.trajectory.p_l - ref.trajectory.p_l).max() < 1e-3
+
+
+def test_unconverged_run_returns_the_system_at_its_state(truth):
+    # no last factor to reuse after max_iterations: the result carries the system at its state
+    from pdr.data.walk import ArrayGeometry
+
+    walk, state = truth(ArrayGeometry.single(), n_steps=1, stance_len=20, swing_len=30, seed=7)
+    batch = to_batch([walk])
+    x0 = _perturbed(state, 7)
+    problem = build_problem(batch, batch.stance, torch.tensor([G], dtype=DT), x0.q_lb[:, 0], EXACT)
+    options = dataclasses.replace(EXACT.solver, max_iterations=1)
+    res = levenberg_marquardt(problem, x0, options)
+    assert res.status == [Status.MAX_ITERATIONS] and res.last_factor is None
+    fresh = problem.linearize(res.state)
+    assert torch.equal(res.linearization.diag, fresh.diag)
+    assert torch.equal(res.linearization.grad, fresh.grad)
