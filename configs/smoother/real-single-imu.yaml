@@ -3,70 +3,66 @@
 # Use: pdr smooth ... --config configs/smoother/real-single-imu.yaml, or
 #      python -m pdr.bench.datasets pyshoe --config configs/smoother/real-single-imu.yaml
 #
-# Tuned on: pyshoe VICON TRAINING walks only (pdr.detect.scores.PYSHOE_TRAIN; LORD MicroStrain
-# 3DM-GX3-25 on a shoe, 200 Hz, stance = pyshoe's per-trial tuned detector output), metric
-# pyshoe's 2-D ARMSE, a hand search of ~20 settings on 1-3 short training walks
-# (2017-11-27-11-13-41, 2018-02-22-10-10-56, 2017-12-15-17-59-50, then 2017-11-22-11-25-20 and
-# 2017-11-22-11-35-59, the two where the smoother trailed the EKF most), 10 LM iterations each,
-# starting from the loose sensor/stance values below. PYSHOE_VALIDATION was not used.
-# What mattered: the bias priors and walks (see sensors), ZARU off, and the dynamics densities
-# (the kinematic chain of section IV-D). The defaults, made for the smooth simulated gait, are too
-# tight for a real foot (heel strike: angular
-# rate changes by rad/s within a sample): on 2017-11-27-11-13-41 (EKF 0.074 m) the ARMSE went
-# 0.27 m (defaults) -> 0.19 (q, omega 1.0) -> 0.11 (10) -> 0.074 (q, omega 30; p, v 3;
-# alpha 1e4), and back up to 0.18 m with everything 10x looser again (q, omega 100, p, v 10,
-# alpha 1e5, a 1e4). Height mode and a Cauchy loss changed little (Cauchy was worse: 0.086 vs
-# 0.074 m), see the comments per key. Results (all 38 walks, validation apart): the report of the
-# helper that tuned it, `python -m pdr.bench.datasets pyshoe --config <this file>`.
+# Tuned on: pyshoe VICON TRAINING walks only (pdr.detect.scores.PYSHOE_TRAIN, 30 walks; LORD
+# MicroStrain 3DM-GX3-25 on a shoe, 200 Hz, stance = pyshoe's per-trial tuned detector output),
+# metric pyshoe's 2-D ARMSE, one setting changed at a time (/tmp scripts calling
+# pdr.bench.datasets.run_smoother). PYSHOE_VALIDATION was not used. Median / mean over the 30
+# training walks (source, pyshoe's EKF with per-trial thresholds: 0.0475 / 0.0548 m):
+#
+#   previous config (loose kinematics: q, omega 30; p, v 3; alpha 1e4; 10 iterations)  0.0521 / 0.0611
+#   strapdown-like kinematics + EKF noise + tiny bias priors, zero velocity 0.03 m/s   0.0535 / 0.0588
+#     ... + density_q 0.1 / 1 / 3 / 10                       0.0535 / 0.0509 / 0.0542 / 0.0577 (median)
+#     ... density_q 1, zero velocity 0.05 / 0.03 / 0.02 / 0.01 / 0.005 m/s
+#                                            0.0509 / 0.0509 / 0.0494 / 0.0481 / 0.0504 (median)
+#     ... density_q 1, zero velocity 0.01, Huber loss (scale 3) at 0.03 m/s: no gain, 2x slower
+#     ... height off instead of equal: identical (2-D metric)
+#     ... accelerometer sigma 0.3 / 0.5 / 0.7 / 1.0 / 2.0 m/s² (zero velocity 0.01)
+#                                 median 0.0516 / 0.0481 / 0.0458 / 0.0456 / 0.0484
+#                                 mean   0.0547 / 0.0548 / 0.0553 / 0.0559 / 0.0576  -> 0.7
+#
+# What the search showed: the kinematic chain should follow the IMU as a strapdown integration
+# does (p, v, omega tight; a and alpha free, so a heel strike's jump in rate is a jump in
+# alpha), with the IMU noise of pyshoe's own EKF; the orientation equation a little loose
+# (density_q 1: ~0.01 rad of freedom per 1,000 samples) absorbs the gyro's errors at impacts
+# without letting the heading wander (density_q 30 did: yaw was set by the ZUPTs, not the
+# gyro, up to 16 deg off on the 56 s walk 2017-11-22-11-49-29); and the biases of ONE IMU,
+# weakly observable, must be held almost fixed or they absorb model errors (as in pdr's EKF:
+# median 0.0571 -> 0.0556 m without bias states).
 gravity: 9.81          # m/s², |g_L|; a walk's meta.json "gravity" wins
 weak_ratio: 0.1        # a bias whose marginal std exceeds this fraction of its prior std is weak
 sensors:
-  # 4x the MPU-9250-at-rest defaults: a LORD MicroStrain on a moving foot (vibration, impacts,
-  # scale/misalignment errors that grow with the huge foot rates). pyshoe's own EKF uses
-  # 0.5 m/s² and 0.5 °/s per sample as process noise; 3x larger still (0.03 rad/s, 0.3 m/s²)
-  # gave the same ARMSE on the 3 walks (0.0814 vs 0.0815 m mean).
-  sigma_gyr: 0.01          # rad/s per sample
-  sigma_acc: 0.1           # m/s² per sample
-  # Bias walks and first-bias priors as small as pdr's EKF (pdr.ekf.EkfConfig): wide ones let
-  # the weakly observable biases of ONE IMU absorb model errors. This was the largest single
-  # gain: on 2017-11-22-11-25-20 / 2017-11-22-11-35-59 (EKF 0.033 / 0.039 m) the ARMSE went
-  # 0.082 / 0.119 m (defaults 3e-4, 3e-3, 1 °/s, 0.5 m/s²) -> 0.037 / 0.033 m.
-  density_bias_gyr: 1.0e-5 # rad/s/√s
-  density_bias_acc: 1.0e-4 # m/s²/√s
-dynamics:                  # section IV-D; see the header for the search
-  density_p: 3.0           # m/s²·√s
-  density_v: 3.0           # m/s²·√s
-  density_a: 100.0         # m/s³·√s (default; 1e4 together with alpha 1e5 was worse)
-  density_q: 30.0          # rad/s²·√s
-  density_omega: 30.0      # rad/s²·√s
-  density_alpha: 1.0e+4    # rad/s³·√s
+  sigma_gyr: 0.0087        # rad/s per sample: pyshoe's EKF process noise, 0.5 °/s
+  sigma_acc: 0.7           # m/s² per sample: 1.4x pyshoe's EKF process noise (header)
+  density_bias_gyr: 1.0e-6 # rad/s/√s: biases held nearly constant (see the header)
+  density_bias_acc: 1.0e-5 # m/s²/√s
+dynamics:                  # section IV-D
+  density_p: 1.0e-3        # m/s²·√s: p follows v and a (strapdown)
+  density_v: 1.0e-3        # m/s²·√s: v follows a
+  density_a: 1.0e+5        # m/s³·√s: a free, set by the accelerometer
+  density_q: 1.0           # rad/s²·√s: q follows omega and alpha, a little loose (header)
+  density_omega: 1.0e-3    # rad/s²·√s: omega follows alpha
+  density_alpha: 1.0e+6    # rad/s³·√s: alpha free, omega set by the gyro
 stance:                    # eqs 9-11; the labels come from a detector: the foot still rolls
-  # during labelled stance (mean |omega| over pyshoe stance samples 0.046 rad/s), so zero
-  # velocity is soft: 10x the default (0.03 was slightly better than 0.01 on the 3 walks: mean
-  # ARMSE 0.0800 vs 0.0815 m). Zero angular rate is in effect OFF (10 rad/s; the config has no
-  # off switch): a roll-over in labelled stance turns into gyro bias, as pdr's EKF notes for
-  # its ZARU (off by default). With the small bias priors: 0.3 rad/s gave 0.037 / 0.033 m,
-  # 10 rad/s 0.033 / 0.025 m on 2017-11-22-11-25-20 / 2017-11-22-11-35-59.
-  sigma_velocity: 0.03     # m/s
-  sigma_angular_rate: 10.0 # rad/s
+  sigma_velocity: 0.01     # m/s, as pyshoe's EKF (0.005 and 0.02 were worse, header)
+  # Zero angular rate off: the foot rolls during labelled stance (mean |omega| over pyshoe
+  # stance samples 0.046 rad/s); held at zero rate, a roll-over turns into gyro bias.
+  sigma_angular_rate: 0.003 # rad/s (unused while angular_rate is off)
+  angular_rate: false
   sigma_height: 0.01       # m
-  # equal: p_z constant within each stance phase. Mixed motions in the VICON area; the floor is
-  # flat to ~1 cm in most walks but one training walk (2018-02-09-11-16-53) spans 0.65 m of
-  # stance heights. zero / equal / off gave the same ARMSE (2-D metric) on 2017-11-27-11-13-41.
+  # equal: p_z constant within each stance phase (one training walk, 2018-02-09-11-16-53,
+  # spans 0.65 m of stance heights); off gave the same 2-D ARMSE on all 30 training walks.
   height: equal
-prior:                     # gauge: defaults; biases: see sensors
+prior:                     # gauge: defaults; biases: small, see the header
   sigma_position: 1.0e-4   # m
   sigma_yaw: 1.0e-4        # rad
   sigma_tilt: 0.1          # rad
-  sigma_bias_gyr: 0.002    # rad/s (0.11 °/s), as pdr's EKF; see sensors
-  sigma_bias_acc: 0.05     # m/s², as pdr's EKF
+  sigma_bias_gyr: 2.0e-4   # rad/s
+  sigma_bias_acc: 5.0e-3   # m/s²
 robust:
-  loss: none               # cauchy (scale 3) was worse on 2017-11-27-11-13-41: 0.086 vs 0.074 m
+  loss: none
   scale: 3.0               # whitened units
 solver:
-  # 10 iterations (all 38 pyshoe walks in ~10 min on one core); with the default (tight)
-  # dynamics more iterations made the ARMSE worse (0.27 m at 10, 0.30 m at 30).
-  max_iterations: 10
+  max_iterations: 25       # all 30 training walks converge in 4-16 iterations
   ftol: 1.0e-10
   xtol: 1.0e-10
   gtol: 1.0e-8

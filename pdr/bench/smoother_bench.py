@@ -531,17 +531,23 @@ def scaling_exponent(n_nodes: list[int], seconds: list[float]) -> float:
 
 
 def profile_iteration(plan: Plan, rows: int = 25) -> str:
-    """``torch.profiler`` table (by self CPU time) of one linearization + one LM solve."""
+    """``torch.profiler`` table (by self CPU time) of one linearization + one LM solve.
+
+    As inside the smoother: the linearization refills the previous one's blocks and the
+    factorization is the solver's choice (``"seq"`` in place for one walk on CPU).
+    """
     from torch.profiler import ProfilerActivity, profile
 
-    from pdr.smooth.blocktri import blocktri_cholesky
+    from pdr.smooth.blocktri import blocktri_cholesky, choose_method
 
     walk = acceptance_walk(plan.acceptance_laps, plan.acceptance_s)
-    _, _, _, x0, problem = setup([walk], default_config())
-    problem.linearize(x0)  # the linear factors' Jacobians are cached after the first call
+    cfg = default_config()
+    _, _, _, x0, problem = setup([walk], cfg)
+    lin = problem.linearize(x0)  # the linear factors' Jacobians are cached after the first call
+    method = choose_method(cfg.solver.linear_solver, 1, lin.grad.shape[-1], lin.grad.device)
     with profile(activities=[ProfilerActivity.CPU]) as prof:
-        lin = problem.linearize(x0)
-        blocktri_cholesky(lin.diag, lin.sub).solve(-lin.grad)
+        lin = problem.linearize(x0, reuse=lin)  # as the solver does
+        blocktri_cholesky(lin.diag, lin.sub, method, overwrite=True).solve(-lin.grad)
         problem.cost(x0)
     return prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows)
 

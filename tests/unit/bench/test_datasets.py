@@ -29,7 +29,7 @@ def test_split_names():
 
 def test_real_config_loads():
     cfg = load_config(SmootherConfig, config_path("smoother", "real-single-imu.yaml"))
-    assert cfg.stance.sigma_angular_rate > SmootherConfig().stance.sigma_angular_rate
+    assert not cfg.stance.angular_rate and SmootherConfig().stance.angular_rate
 
 
 def test_one_short_walk(shared_data, tmp_path):
