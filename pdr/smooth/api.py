@@ -198,7 +198,9 @@ def _smooth_batch(
     problem = build_problem(batch, stance, gravity, q_ref, cfg)
     res = levenberg_marquardt(problem, x0, cfg.solver, callback)
     start = time.perf_counter()
-    factor = res.last_factor or system_factor(res.linearization, cfg.solver.linear_solver)
+    factor = res.last_factor
+    if factor is None:
+        factor = system_factor(res.linearization, cfg.solver.linear_solver)
     std = marginals(factor, res.state)
     del factor
     ratio, weak = {}, {}

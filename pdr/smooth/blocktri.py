@@ -52,9 +52,6 @@ Tensor = torch.Tensor
 # solve): 16 and 256 are 10 % slower than 64, a whole level at once is 1.5 times slower.
 _CPU_PIECE_BLOCKS = 64
 
-# Values (walks × nodes × n²) per piece of the sequential marginals (two such buffers, 64 MB).
-_MARGINAL_PIECE_VALUES = 1 << 22
-
 
 @dataclass(frozen=True)
 class _Level:
@@ -385,10 +382,7 @@ class SequentialFactor(BlockTriFactor):
 
     def marginal_variances(self, block: slice) -> tuple[Tensor, Tensor]:
         """See :meth:`BlockTriFactor.marginal_variances`: ``O(N n)`` memory here."""
-        # The diagonal part of _inverse_blocks' recursion, Σ[k, k] = C_k + G_k Σ[k+1, k+1] G_kᵀ
-        # with C_k = R_k⁻¹ R_k⁻ᵀ and G_k = R_k⁻¹ E_kᵀ: C and G come from batched triangular
-        # solves over a piece of nodes at a time (bounded memory), which leaves two products
-        # per node in the sequential loop.
+        # The diagonal part of _inverse_blocks' recursion: Σ[k, k] needs only Σ[k+1, k+1].
         r, e = self.r, self.e
         b, num, n = r.shape[:3]
         eye = torch.eye(n, dtype=r.dtype, device=r.device)
@@ -397,16 +391,11 @@ class SequentialFactor(BlockTriFactor):
         part = r.new_empty(b, num, m, m)
         cov = _congruence_inverse(r[:, -1], eye)
         var[:, -1], part[:, -1] = cov.diagonal(dim1=-2, dim2=-1), cov[:, block, block]
-        piece = max(1, _MARGINAL_PIECE_VALUES // (b * n * n))
-        for hi in range(num - 1, 0, -piece):
-            lo = max(0, hi - piece)
-            r_p = r[:, lo:hi]
-            c = _congruence_inverse(r_p, eye.expand_as(r_p))
-            g = _tri(r_p, e[:, lo:hi].mT)
-            for j in range(hi - lo - 1, -1, -1):
-                cov = torch.baddbmm(c[:, j], g[:, j] @ cov, g[:, j].mT)
-                c[:, j] = cov
-            var[:, lo:hi], part[:, lo:hi] = c.diagonal(dim1=-2, dim2=-1), c[..., block, block]
+        for k in range(num - 2, -1, -1):
+            es = e[:, k].mT @ cov
+            inner = eye + es @ e[:, k]
+            cov = _congruence_inverse(r[:, k], 0.5 * (inner + inner.mT))
+            var[:, k], part[:, k] = cov.diagonal(dim1=-2, dim2=-1), cov[:, block, block]
         failed = ~self.ok
         return var.masked_fill_(failed[:, None, None], 0.0), part.masked_fill_(
             failed[:, None, None, None], 0.0

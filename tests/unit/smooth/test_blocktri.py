@@ -1,7 +1,6 @@
 import pytest
 import torch
 
-from pdr.smooth import blocktri
 from pdr.smooth.blocktri import (
     blocktri_cholesky,
     blocktri_inverse_diag,
@@ -74,12 +73,9 @@ def test_inverse_blocks_equal_dense_inverse(num, n, dtype, method):
     assert torch.equal(cov, inv_diag) and ok.all()
 
 
-@pytest.mark.parametrize("piece_values", [None, 3 * 8 * 8 * 4])  # default; 4 nodes per piece
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize(("num", "n"), [(1, 3), (17, 5), (30, 8)])
-def test_marginal_variances_equal_dense_inverse(num, n, method, piece_values, monkeypatch):
-    if piece_values is not None:
-        monkeypatch.setattr(blocktri, "_MARGINAL_PIECE_VALUES", piece_values)
+def test_marginal_variances_equal_dense_inverse(num, n, method):
     diag, sub, _ = random_blocktri(3, num, n, torch.float64, seed=num + n)
     diag[2, num // 2] = -torch.eye(n, dtype=torch.float64)  # walk 2 is not positive definite
     factor = blocktri_cholesky(diag, sub, method)
