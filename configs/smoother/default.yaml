@@ -28,8 +28,9 @@ prior:                     # first state (gauge) and weak priors on the first bi
   sigma_bias_gyr: 0.01745  # rad/s (1 °/s)
   sigma_bias_acc: 0.5      # m/s²
 robust:
-  loss: none               # none | huber | cauchy (gyro and accelerometer blocks)
+  loss: none               # none | huber | cauchy
   scale: 3.0               # whitened units
+  apply_to: sensors        # sensors (gyro, accelerometer blocks) | stance (eqs 9-11) | all
 solver:                    # Levenberg-Marquardt, rules in pdr/smooth/solver.py
   max_iterations: 30
   ftol: 1.0e-10

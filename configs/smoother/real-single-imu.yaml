@@ -19,6 +19,12 @@
 #     ... accelerometer sigma 0.3 / 0.5 / 0.7 / 1.0 / 2.0 m/s² (zero velocity 0.01)
 #                                 median 0.0516 / 0.0481 / 0.0458 / 0.0456 / 0.0484
 #                                 mean   0.0547 / 0.0548 / 0.0553 / 0.0559 / 0.0576  -> 0.7
+#   final settings (below)                                                        0.0458 / 0.0553
+#     ... robust loss on the stance pseudo-measurements (robust.apply_to: stance):
+#         Cauchy scale 3 / 5 / 10  median 0.0556 / 0.0463 / 0.0455, mean 0.0588 / 0.0572 / 0.0553;
+#         Huber scale 3            median 0.0458, mean 0.0551: no gain with labels -> off
+#     ... zero angular rate on at sigma 0.05 / 0.15 rad/s: median 0.0479 / 0.0460,
+#         mean 0.0573 / 0.0554 -> off
 #
 # What the search showed: the kinematic chain should follow the IMU as a strapdown integration
 # does (p, v, omega tight; a and alpha free, so a heel strike's jump in rate is a jump in

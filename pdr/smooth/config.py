@@ -12,6 +12,7 @@ from typing import Literal
 
 HeightMode = Literal["zero", "equal", "off"]
 RobustLoss = Literal["none", "huber", "cauchy"]
+RobustTarget = Literal["sensors", "stance", "all"]
 DampingMode = Literal["marquardt", "identity"]
 LinearSolver = Literal["auto", "cr", "seq"]
 
@@ -126,20 +127,26 @@ class Prior:
 
 @dataclass(frozen=True)
 class Robust:
-    """Robust loss on the sensor residuals (gyro and accelerometer blocks), by IRLS.
+    """Robust loss on residual blocks, by IRLS.
 
     Attributes:
         loss: ``"none"``, ``"huber"`` or ``"cauchy"``.
         scale: the loss's scale c in whitened units (a residual block's norm below c is
             treated as Gaussian).
+        apply_to: which blocks: ``"sensors"`` (each sensor's gyro and accelerometer
+            residuals: outlying readings), ``"stance"`` (the zero-velocity, zero-angular-rate
+            and height pseudo-measurements: a sample called stance while the foot moves) or
+            ``"all"``.
     """
 
     loss: RobustLoss = "none"
     scale: float = 3.0
+    apply_to: RobustTarget = "sensors"
 
     def __post_init__(self) -> None:
         _check_positive(self)
         _check_choice("loss", self.loss, ("none", "huber", "cauchy"))
+        _check_choice("apply_to", self.apply_to, ("sensors", "stance", "all"))
 
 
 @dataclass(frozen=True)

@@ -15,11 +15,12 @@ columns of the variables it touches (a sensor's biases enter only that sensor's 
 
 Row weights multiply residual and Jacobian rows: 0 drops a row (a NaN measurement, a padded
 node, a non-stance sample), √p weights a soft stance pseudo-measurement, and the robust loss
-adds IRLS weights √ρ'(‖r‖²) per sensor block. Linear factors (constant Jacobian) are
-differentiated once and their Jacobian reused; those with constant weights too (no robust loss)
-have a constant ``JᵀJ``: it is assembled once and kept compactly (only the entries of the
-blocks it touches, ``(B, N, nnz)``), so a later linearization assembles only the nonlinear
-factors' ``JᵀJ`` and every factor's ``Jᵀr``.
+adds IRLS weights √ρ'(‖r‖²) per residual block (a sensor's reading, or a stance sample's
+pseudo-measurement). Linear factors (constant Jacobian) are differentiated once and their
+Jacobian reused; those with constant weights too (no robust loss on them) have a constant
+``JᵀJ``: it is assembled once and kept compactly (only the entries of the blocks it touches,
+``(B, N, nnz)``), so a later linearization assembles only the nonlinear factors' ``JᵀJ`` and
+every factor's ``Jᵀr``.
 
 Memory model (float64, bytes per node of the batch, n = 18 + 6K tangent dimensions):
 
@@ -398,15 +399,17 @@ def build_problem(
                       w_pair3, "pair", linear=linear)  # fmt: skip
 
     v = VarRef
+    robust_sensors = config.robust.apply_to in ("sensors", "all")
+    robust_stance = config.robust.apply_to in ("stance", "all")
     factors = [
         Factor("gyroscope", functools.partial(F.gyroscope, sigma=cfg_s.sigma_gyr),
                (v("omega_b"), v("b_g")), (rows(gyr, 1), rows(per_sensor(r_sb, num), 2)),
-               rows(w_gyr, 1), "node", per_sensor=True, linear=True, robust=True),
+               rows(w_gyr, 1), "node", per_sensor=True, linear=True, robust=robust_sensors),
         Factor("accelerometer", functools.partial(F.accelerometer, sigma=cfg_s.sigma_acc),
                (v("a_l"), v("q_lb"), v("omega_b"), v("alpha_b"), v("b_a")),
                (rows(acc, 1), rows(per_sensor(r_sb, num), 2), rows(per_sensor(p_b, num), 1),
                 rows(per_node(g_l[:, None].expand(b, num, 3)), 1)),
-               rows(w_acc, 1), "node", per_sensor=True, robust=True),
+               rows(w_acc, 1), "node", per_sensor=True, robust=robust_sensors),
         Factor("gyro_bias_walk", functools.partial(F.bias_walk, density=cfg_s.density_bias_gyr),
                (v("b_g"), v("b_g", 1)), (dt_s,), w_pair_s3, "pair", per_sensor=True,
                linear=True),
@@ -427,23 +430,25 @@ def build_problem(
     w_st = torch.sqrt(stance.clamp(0.0, 1.0)) * fmask
     factors.append(
         Factor("zero_velocity", functools.partial(F.zero_velocity, sigma=cfg_z.sigma_velocity),
-               (v("v_l"),), (), rows(w_st[..., None] * ones3, 1), "node", linear=True))  # fmt: skip
+               (v("v_l"),), (), rows(w_st[..., None] * ones3, 1), "node", linear=True,
+               robust=robust_stance))  # fmt: skip
     if cfg_z.angular_rate:
         factors.append(Factor(
             "zero_angular_rate",
             functools.partial(F.zero_angular_rate, sigma=cfg_z.sigma_angular_rate),
             (v("omega_b"),), (), rows(w_st[..., None] * ones3, 1), "node",
-            linear=True))  # fmt: skip
+            linear=True, robust=robust_stance))  # fmt: skip
     if cfg_z.height == "zero":
         factors.append(Factor(
             "zero_height", functools.partial(F.zero_height, sigma=cfg_z.sigma_height),
-            (v("p_l"),), (), rows(w_st[..., None], 1), "node", linear=True))  # fmt: skip
+            (v("p_l"),), (), rows(w_st[..., None], 1), "node", linear=True,
+            robust=robust_stance))  # fmt: skip
     elif cfg_z.height == "equal":
         w_eq = torch.minimum(w_st[:, :-1], w_st[:, 1:]) * fpair
         factors.append(Factor(
             "equal_height", functools.partial(F.equal_height, sigma=cfg_z.sigma_height),
             (v("p_l"), v("p_l", 1)), (), rows(w_eq[..., None], 1), "pair",
-            linear=True))  # fmt: skip
+            linear=True, robust=robust_stance))  # fmt: skip
     inv_att = torch.tensor(
         [1.0 / cfg_p.sigma_tilt, 1.0 / cfg_p.sigma_tilt, 1.0 / cfg_p.sigma_yaw],
         dtype=dtype,

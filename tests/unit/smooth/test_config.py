@@ -1,9 +1,11 @@
+import dataclasses
+
 import pytest
 
 from pdr.config import from_dict, load_config
 from pdr.errors import ConfigError
 from pdr.resources import config_path
-from pdr.smooth.config import SmootherConfig
+from pdr.smooth.config import Robust, SmootherConfig
 
 
 def test_default_yaml_is_the_dataclass_default():
@@ -19,3 +21,12 @@ def test_unknown_key_and_bad_values_are_errors():
         from_dict(SmootherConfig, {"sensors": {"sigma_gyr": 0.0}})
     with pytest.raises(ConfigError, match="linear_solver must be one of"):
         from_dict(SmootherConfig, {"solver": {"linear_solver": "dense"}})
+    with pytest.raises(ConfigError, match="apply_to must be one of"):
+        from_dict(SmootherConfig, {"robust": {"apply_to": "zupt"}})
+
+
+def test_detected_stance_config_differs_from_the_real_walk_config_only_in_its_robust_loss():
+    real = load_config(SmootherConfig, config_path("smoother", "real-single-imu.yaml"))
+    detected = load_config(SmootherConfig, config_path("smoother", "real-single-imu-detected.yaml"))
+    assert detected.robust == Robust(loss="cauchy", scale=3.0, apply_to="stance")
+    assert dataclasses.replace(detected, robust=real.robust) == real

@@ -240,6 +240,27 @@ def test_robust_loss_down_weights_an_outlier(truth, array):
     assert errors["huber"] < (0.05 if array.n_sensors > 1 else 0.7) * errors["none"], errors
 
 
+def test_robust_stance_down_weights_a_false_stance(truth):
+    from pdr.data.walk import ArrayGeometry
+
+    walk, state = truth(ArrayGeometry.single(), n_steps=2, stance_len=20, swing_len=40, seed=6)
+    wrong = walk.stance.copy()
+    wrong[30:40] = True  # the middle of the first swing called stance: the foot moves there
+    speed = float(state.v_l[0, 30:40].norm(dim=-1).min())
+    assert speed > 0.05, speed
+    bad_walk = dataclasses.replace(walk, stance=wrong)
+    x0 = _perturbed(state, 6)
+    errors = {}
+    for target in ("sensors", "stance"):
+        config = SmootherConfig(robust=Robust(loss="cauchy", scale=3.0, apply_to=target))
+        out = _solve([bad_walk], x0, config)
+        assert out.status[0] != Status.FAILED
+        errors[target] = float((out.state.p_l - state.p_l).abs().max())
+    # the zero-velocity residuals of the moving samples are many sigmas: Cauchy on the stance
+    # pseudo-measurements all but drops them, Cauchy on the sensors cannot
+    assert errors["stance"] < 0.05 * errors["sensors"], errors
+
+
 def test_non_finite_start_fails_without_touching_the_others(truth):
     from pdr.data.walk import ArrayGeometry
 

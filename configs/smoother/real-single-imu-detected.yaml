@@ -1,0 +1,62 @@
+# Smoother settings for REAL walks of ONE foot-mounted IMU whose stance comes from a DETECTOR
+# (learned, SHOE, ...), not from per-trial tuned labels. Identical to real-single-imu.yaml (see
+# its header for how every value was chosen; tests/unit/smooth/test_config.py checks that the
+# two agree) except one section: a Cauchy loss on the stance pseudo-measurements (eqs 9-11,
+# robust.apply_to: stance), so that a sample called stance while the foot moves loses its
+# weight instead of stopping the foot.
+# Use: pdr smooth WALK --stance learned --config configs/smoother/real-single-imu-detected.yaml
+#
+# Chosen on the 30 pyshoe TRAINING walks with the shipped learned detector (threshold 0.65),
+# pyshoe's 2-D ARMSE, median / mean (the validation walks were not used):
+#   real-single-imu.yaml (no robust loss)           0.0680 / 0.1053
+#   Cauchy on stance, scale 2 / 3 / 5 / 10          0.0621 / 0.0620 / 0.0669 / 0.0678 (median)
+#                                                   0.0943 / 0.0940 / 0.0990 / 0.1062 (mean)
+#   Huber on stance, scale 3                        0.0675 / 0.1044
+# The loss is not convex: a walk whose estimate is far off can end further off (validation
+# walk 2017-12-15-18-03-05: 0.55 -> 1.31 m; koroglu exp35: 1.19 -> 3.32 m), and with the
+# per-trial labels it discards good zero-velocity samples (training median 0.0458 -> 0.0556),
+# hence not in real-single-imu.yaml. Results: models/README.md, "Downstream".
+gravity: 9.81          # m/s², |g_L|; a walk's meta.json "gravity" wins
+weak_ratio: 0.1        # a bias whose marginal std exceeds this fraction of its prior std is weak
+sensors:
+  sigma_gyr: 0.0087        # rad/s per sample: pyshoe's EKF process noise, 0.5 °/s
+  sigma_acc: 0.7           # m/s² per sample: 1.4x pyshoe's EKF process noise (header)
+  density_bias_gyr: 1.0e-6 # rad/s/√s: biases held nearly constant (see the header)
+  density_bias_acc: 1.0e-5 # m/s²/√s
+dynamics:                  # section IV-D
+  density_p: 1.0e-3        # m/s²·√s: p follows v and a (strapdown)
+  density_v: 1.0e-3        # m/s²·√s: v follows a
+  density_a: 1.0e+5        # m/s³·√s: a free, set by the accelerometer
+  density_q: 1.0           # rad/s²·√s: q follows omega and alpha, a little loose (header)
+  density_omega: 1.0e-3    # rad/s²·√s: omega follows alpha
+  density_alpha: 1.0e+6    # rad/s³·√s: alpha free, omega set by the gyro
+stance:                    # eqs 9-11; the labels come from a detector: the foot still rolls
+  sigma_velocity: 0.01     # m/s, as pyshoe's EKF (0.005 and 0.02 were worse, header)
+  # Zero angular rate off: the foot rolls during labelled stance (mean |omega| over pyshoe
+  # stance samples 0.046 rad/s); held at zero rate, a roll-over turns into gyro bias.
+  sigma_angular_rate: 0.003 # rad/s (unused while angular_rate is off)
+  angular_rate: false
+  sigma_height: 0.01       # m
+  # equal: p_z constant within each stance phase (one training walk, 2018-02-09-11-16-53,
+  # spans 0.65 m of stance heights); off gave the same 2-D ARMSE on all 30 training walks.
+  height: equal
+prior:                     # gauge: defaults; biases: small, see the header
+  sigma_position: 1.0e-4   # m
+  sigma_yaw: 1.0e-4        # rad
+  sigma_tilt: 0.1          # rad
+  sigma_bias_gyr: 2.0e-4   # rad/s
+  sigma_bias_acc: 5.0e-3   # m/s²
+robust:                    # the one difference from real-single-imu.yaml (header)
+  loss: cauchy
+  scale: 3.0               # whitened units: 0.03 m/s of zero-velocity residual
+  apply_to: stance
+solver:
+  max_iterations: 25       # all 30 training walks converge in 4-16 iterations
+  ftol: 1.0e-10
+  xtol: 1.0e-10
+  gtol: 1.0e-8
+  damping: marquardt
+  initial_damping: 1.0e-16
+  max_damping: 1.0e+12
+  min_diagonal: 1.0e-6
+  chunk_nodes: 200000
