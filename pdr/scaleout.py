@@ -272,7 +272,9 @@ class StanceInput:
     fraction: float
 
 
-def walk_stance(walk: Walk, stance: str | None, soft: bool) -> StanceInput:
+def walk_stance(
+    walk: Walk, stance: str | None, soft: bool, learned_threshold: float | None = None
+) -> StanceInput:
     """Return the stance input of a walk for the smoother (as ``pdr smooth`` picks it).
 
     Args:
@@ -280,6 +282,8 @@ def walk_stance(walk: Walk, stance: str | None, soft: bool) -> StanceInput:
         stance: ``"labels"`` (the walk's own), a ``stance.csv`` of this walk, a detector name
             or ``.onnx`` path, or None: labels where the walk has them, else ``"learned"``.
         soft: give the detector's stance probabilities instead of its mask.
+        learned_threshold: the threshold of a learned detector (None: its card's); the
+            smoother config's ``stance.learned_threshold``. Classical detectors keep theirs.
 
     Raises:
         PdrError: labels asked for but absent, no stance sample at all, ``soft`` without
@@ -294,8 +298,10 @@ def walk_stance(walk: Walk, stance: str | None, soft: bool) -> StanceInput:
         mask, p = read_stance(source, walk)
         described = f"file {source}"
     else:
-        res = detect_stance(walk, source)
-        mask, p, described = res.stance, res.p_stance, f"detector {source}"
+        learned = source not in CLASSICAL_DETECTORS
+        res = detect_stance(walk, source, threshold=learned_threshold if learned else None)
+        mask, p = res.stance, res.p_stance
+        described = f"detector {source} (threshold {res.threshold:.4g})"
     if not mask.any():
         raise PdrError(
             f"{walk.name}: the stance ({described}) holds no stance phase at all; the smoother "
@@ -416,7 +422,7 @@ def _smooth_batch(
         _clear(job)
         try:
             walk = read_walk(job.path)
-            stance_input = walk_stance(walk, stance, soft)
+            stance_input = walk_stance(walk, stance, soft, config.stance.learned_threshold)
         except PdrError as e:
             _write_row(job, _error_row(job, str(e)))
             continue

@@ -8,7 +8,8 @@ For every walk, the pyshoe 2-D ARMSE (``armse_2d_m`` of :func:`pdr.metrics.evalu
 - the ZUPT-aided EKF (:func:`pdr.ekf.run_ekf`, the filter of :func:`pdr.ekf.ekf_trajectory`,
   batched over walks) and the MAP smoother (:func:`pdr.smooth.api.smooth`, one walk per call,
   ``configs/smoother/default.yaml``),
-- each with the stance of (a) the learned detector at its card's threshold, (b) SHOE with the
+- each with the stance of (a) the learned detector at its card's threshold (or the smoother
+  config's ``stance.learned_threshold``, for both estimators), (b) SHOE with the
   single threshold that maximises the mean per-sample F1 over the 30 training walks
   (:func:`pdr.detect.registry.tune_threshold`, sliding windows), (c) the walk's own labels,
 
@@ -133,10 +134,12 @@ def smoother_armse(walk: Walk, stance: np.ndarray, config) -> dict:
     }
 
 
-def stance_masks(walk: Walk, shoe_threshold: float, detector: str) -> dict[str, np.ndarray]:
-    """The stance masks of :data:`SOURCES` for one walk."""
+def stance_masks(
+    walk: Walk, shoe_threshold: float, detector: str, learned_threshold: float | None = None
+) -> dict[str, np.ndarray]:
+    """The stance masks of :data:`SOURCES` for one walk (learned: None = the card's threshold)."""
     return {
-        "learned": detect_stance(walk, detector).stance,
+        "learned": detect_stance(walk, detector, threshold=learned_threshold).stance,
         "shoe": detect_stance(walk, "shoe", threshold=shoe_threshold).stance,
         "labels": np.asarray(walk.stance, dtype=bool),
     }
@@ -163,8 +166,12 @@ def evaluate_downstream(
             default YAML).
         log: progress output (one line per smoothed walk).
     """
+    from pdr.smooth.config import SmootherConfig
+
+    cfg = smoother_config or load_config(SmootherConfig, config_path("smoother", "default.yaml"))
     shoe = tune_threshold(train_walks, "shoe")
-    masks = [stance_masks(w, shoe.threshold, detector) for w in walks]
+    learned_threshold = cfg.stance.learned_threshold
+    masks = [stance_masks(w, shoe.threshold, detector, learned_threshold) for w in walks]
     rows = {w.name: {"source_best_error_m": w.meta.get("source_best_error_m")} for w in walks}
     if "ekf" in estimators:
         for src in SOURCES:
@@ -173,11 +180,6 @@ def evaluate_downstream(
                 rows[w.name].setdefault("ekf", {})[src] = e
     runs: dict[str, dict] = {}
     if "smoother" in estimators:
-        from pdr.smooth.config import SmootherConfig
-
-        cfg = smoother_config or load_config(
-            SmootherConfig, config_path("smoother", "default.yaml")
-        )
         for w, m in zip(walks, masks, strict=True):
             for src in SOURCES:
                 r = smoother_armse(w, m[src], cfg)
@@ -190,6 +192,7 @@ def evaluate_downstream(
     return {
         "metric": "armse_2d_m (pyshoe 2-D ARMSE, pdr.metrics.armse_2d), m",
         "detector": detector,
+        "learned_threshold": learned_threshold,
         "shoe_threshold": shoe.threshold,
         "shoe_threshold_from": f"max mean per-sample F1 over {len(train_walks)} training walks",
         "walks": [w.name for w in walks],

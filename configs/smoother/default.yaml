@@ -3,6 +3,7 @@
 # scaled with each sample period as pdr/smooth/factors.py states. Unknown keys are an error.
 gravity: 9.81          # m/s², |g_L|; a walk's meta.json "gravity" wins
 weak_ratio: 0.1        # a bias whose marginal std exceeds this fraction of its prior std is weak
+time_stamps: actual    # actual | regular (a steady clock fitted to jittery stamps)
 sensors:
   sigma_gyr: 0.0025        # rad/s per sample (MPU-9250 class at 200 Hz: 0.01 °/s/√Hz · √200)
   sigma_acc: 0.042         # m/s² per sample (300 µg/√Hz · √200)
@@ -21,6 +22,7 @@ stance:                    # pseudo-measurements at stance samples, eqs 9-11
   angular_rate: true       # apply zero angular rate (eq 10) at all
   sigma_height: 0.01       # m
   height: zero             # zero (flat floor) | equal (constant within each stance) | off
+  learned_threshold: null  # a learned detector's threshold for the smoother (null: the card's)
 prior:                     # first state (gauge) and weak priors on the first biases (around 0)
   sigma_position: 1.0e-4   # m
   sigma_yaw: 1.0e-4        # rad

@@ -1,9 +1,10 @@
 # Smoother settings for REAL walks of ONE foot-mounted IMU whose stance comes from a DETECTOR
 # (learned, SHOE, ...), not from per-trial tuned labels. Identical to real-single-imu.yaml (see
 # its header for how every value was chosen; tests/unit/smooth/test_config.py checks that the
-# two agree) except one section: a Cauchy loss on the stance pseudo-measurements (eqs 9-11,
+# two agree) except in two places: a Cauchy loss on the stance pseudo-measurements (eqs 9-11,
 # robust.apply_to: stance), so that a sample called stance while the foot moves loses its
-# weight instead of stopping the foot.
+# weight instead of stopping the foot, and the learned detector's threshold for the smoother
+# (stance.learned_threshold 0.75; the model card's 0.65 is its best per-sample F1).
 # Use: pdr smooth WALK --stance learned --config configs/smoother/real-single-imu-detected.yaml
 #
 # Chosen on the 30 pyshoe TRAINING walks with the shipped learned detector (threshold 0.65),
@@ -12,6 +13,13 @@
 #   Cauchy on stance, scale 2 / 3 / 5 / 10          0.0621 / 0.0620 / 0.0669 / 0.0678 (median)
 #                                                   0.0943 / 0.0940 / 0.0990 / 0.1062 (mean)
 #   Huber on stance, scale 3                        0.0675 / 0.1044
+# then, with Cauchy scale 3, the learned detector's threshold (stance.learned_threshold):
+#   0.4 / 0.5 / 0.65 / 0.75 / 0.8 / 0.85 / 0.9
+#   median 0.0640 / 0.0633 / 0.0620 / 0.0560 / 0.0550 / 0.0687 / 0.0798
+#   mean   0.1013 / 0.0976 / 0.0940 / 0.0879 / 0.0935 / 0.0898 / 0.1143
+#   -> 0.75: the lowest mean, a median within 1 mm of the lowest (0.8), further from the rise
+#   at 0.85. With the robust loss overruling false stance, a stricter threshold gives fewer
+#   false stance samples to overrule. (Soft stance, weights p or p^2: medians 0.106 / 0.069.)
 # The loss is not convex: a walk whose estimate is far off can end further off (validation
 # walk 2017-12-15-18-03-05: 0.55 -> 1.31 m; koroglu exp35: 1.19 -> 3.32 m), and with the
 # per-trial labels it discards good zero-velocity samples (training median 0.0458 -> 0.0556),
@@ -40,6 +48,7 @@ stance:                    # eqs 9-11; the labels come from a detector: the foot
   # equal: p_z constant within each stance phase (one training walk, 2018-02-09-11-16-53,
   # spans 0.65 m of stance heights); off gave the same 2-D ARMSE on all 30 training walks.
   height: equal
+  learned_threshold: 0.75  # a learned detector's stance from p >= 0.75 (header)
 prior:                     # gauge: defaults; biases: small, see the header
   sigma_position: 1.0e-4   # m
   sigma_yaw: 1.0e-4        # rad

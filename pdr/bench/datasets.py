@@ -44,6 +44,7 @@ from pdr.config import load_config
 from pdr.data.atomic import write_text_atomic
 from pdr.data.io import read_walk
 from pdr.data.walk import Walk
+from pdr.detect.classical import CLASSICAL_DETECTORS
 from pdr.detect.registry import detect_stance
 from pdr.detect.scores import PYSHOE_TRAIN, PYSHOE_VALIDATION, PYSHOE_WALKS
 from pdr.ekf import ekf_trajectory
@@ -79,11 +80,14 @@ def load_walks(dataset: str, names: Sequence[str], root: Path | None = None) -> 
         return [read_walk(base / n) for n in names]
 
 
-def stance_masks(walks: Sequence[Walk], detector: str | None) -> list[np.ndarray]:
-    """The walks' labels (``detector`` None) or the masks of a detector."""
+def stance_masks(
+    walks: Sequence[Walk], detector: str | None, learned_threshold: float | None = None
+) -> list[np.ndarray]:
+    """The walks' labels (``detector`` None) or a detector's masks (learned: at the threshold)."""
     if detector is None:
         return [np.asarray(w.stance, dtype=bool) for w in walks]
-    return [detect_stance(w, detector).stance for w in walks]
+    threshold = None if detector in CLASSICAL_DETECTORS else learned_threshold
+    return [detect_stance(w, detector, threshold=threshold).stance for w in walks]
 
 
 def _metric(walk: Walk, p_l: np.ndarray, metric: str, traj) -> float | None:
@@ -168,8 +172,8 @@ def evaluate_dataset(
         detector = "learned"
     names = list(names) if names is not None else walk_names(dataset, walks, root)
     ws = load_walks(dataset, names, root)
-    stances = stance_masks(ws, detector)
     cfg = config or SmootherConfig()
+    stances = stance_masks(ws, detector, cfg.stance.learned_threshold)
     metric = METRIC[dataset]
     sm = run_smoother(ws, stances, cfg, metric, batch_size)
     ek = run_ekf(ws, stances, metric)

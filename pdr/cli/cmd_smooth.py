@@ -104,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
         return _run_many(args, cfg)
     walk_path = Path(args.walk[0])
     walk = read_walk(walk_path)
-    stance = walk_stance(walk, args.stance, args.soft)
+    stance = walk_stance(walk, args.stance, args.soft, cfg.stance.learned_threshold)
     out = Path(args.out)
     if args.method == "ekf":
         from pdr.ekf import ekf_trajectory

@@ -3,6 +3,8 @@
 pdr's estimators use the walk's actual timestamps (the period of every sample), never an assumed
 nominal rate, so they need no resampling; :func:`resample` is for consumers that need a uniform
 grid (e.g. a learned detector trained at one rate) and for comparing walks of different rates.
+:func:`regular_times` fits a steady clock to time stamps that jitter (the smoother's
+``time_stamps: regular``).
 """
 
 from __future__ import annotations
@@ -19,6 +21,24 @@ AA_ORDER = 4
 AA_CUTOFF = 0.8  # fraction of the new Nyquist frequency
 # Below this fraction of the walk's median rate, resampling counts as downsampling.
 DOWNSAMPLE = 0.95
+
+
+def regular_times(t: np.ndarray) -> np.ndarray:
+    """Sampling instants of a steady clock, fitted to time stamps that jitter (s).
+
+    For a sensor sampled by its own steady clock whose time stamps carry the host's jitter
+    (the pyshoe walks: periods 3.7-6.2 ms around 5 ms). Each period counts as a whole number of
+    median periods, ``n_k = Σ max(1, round(Δt / T_med))`` (a gap of dropped samples stays a
+    gap); the result is ``t_0 + T n_k``, the least-squares line through ``(n_k, t_k)``.
+
+    Args:
+        t: ``(T,)`` increasing time stamps, s (at least 2).
+    """
+    dt = np.diff(t)
+    steps = np.maximum(np.rint(dt / np.median(dt)), 1.0)
+    n = np.concatenate([[0.0], np.cumsum(steps)])
+    period, t0 = np.polyfit(n, t, 1)
+    return t0 + period * n
 
 
 def crop(walk: Walk, t_start: float | None = None, t_end: float | None = None) -> Walk:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from pdr.data.resample import regular_times
 from pdr.data.trajectory import Trajectory
 from pdr.data.walk import Walk, WalkBatch, to_batch
 from pdr.ekf import run_ekf
@@ -269,7 +270,8 @@ def smooth(
         stances: per walk ``(T,)`` stance masks (bool/0-1) or, with ``soft``, probabilities;
             None uses the walks' ``stance`` labels.
         config: settings; None = defaults. A walk's meta.json ``gravity`` wins over
-            ``config.gravity``.
+            ``config.gravity``; ``config.time_stamps`` says which sample periods are used (the
+            results carry the walk's own time stamps either way).
         soft: weight the pseudo-measurements by √p_stance instead of thresholding at 0.5.
         device: torch device (default CPU).
         dtype: float64 (default) or float32.
@@ -296,7 +298,11 @@ def smooth(
                 "(check the detector or its threshold)"
             )
         weights.append(s)
-    batch = to_batch(walks, stance=weights, dtype=dtype, device=device)
+    if cfg.time_stamps == "regular":
+        timed = [dataclasses.replace(w, t=regular_times(w.t)) for w in walks]
+    else:
+        timed = walks
+    batch = to_batch(timed, stance=weights, dtype=dtype, device=device)
     gravity = torch.tensor([w.gravity(cfg.gravity) for w in walks], dtype=dtype, device=device)
     out = smooth_batch(batch, batch.stance, cfg, gravity=gravity, callback=callback)
     return [_walk_result(out, i, w, weights[i]) for i, w in enumerate(walks)]

@@ -15,6 +15,7 @@ RobustLoss = Literal["none", "huber", "cauchy"]
 RobustTarget = Literal["sensors", "stance", "all"]
 DampingMode = Literal["marquardt", "identity"]
 LinearSolver = Literal["auto", "cr", "seq"]
+TimeStamps = Literal["actual", "regular"]
 
 
 def _check_positive(obj: object) -> None:
@@ -84,6 +85,10 @@ class StanceModel:
         sigma_height: m, zero height (eq 11) or equal height between consecutive stance samples.
         height: ``"zero"`` (flat floor at z = 0, eq 11), ``"equal"`` (p_z constant within each
             stance phase: stairs, ramps) or ``"off"``.
+        learned_threshold: where the stance comes from a learned detector (``learned`` or an
+            ``.onnx`` path), the stance probability from which a sample is stance; None: the
+            model card's threshold. The smoother's best operating point can differ from the
+            detector's best per-sample F1 (``real-single-imu-detected.yaml``).
     """
 
     sigma_velocity: float = 0.003
@@ -91,10 +96,13 @@ class StanceModel:
     angular_rate: bool = True
     sigma_height: float = 0.01
     height: HeightMode = "zero"
+    learned_threshold: float | None = None
 
     def __post_init__(self) -> None:
         _check_positive(self)
         _check_choice("height", self.height, ("zero", "equal", "off"))
+        if self.learned_threshold is not None and not 0.0 < self.learned_threshold < 1.0:
+            raise ValueError(f"learned_threshold must be in (0, 1), got {self.learned_threshold}")
 
 
 @dataclass(frozen=True)
@@ -201,10 +209,15 @@ class SmootherConfig:
         gravity: m/s², magnitude of g_L = (0, 0, -g); a walk's meta.json ``gravity`` wins.
         weak_ratio: a bias whose marginal std (median over the walk) exceeds this fraction of
             its prior std is reported as weakly determined.
+        time_stamps: the sample periods the smoother (and its EKF start) uses: ``"actual"``
+            (the walk's time stamps) or ``"regular"`` (a steady clock fitted to them,
+            :func:`pdr.data.resample.regular_times`: for stamps that carry the host's jitter,
+            not the sensor's). Outputs keep the walk's own time stamps.
     """
 
     gravity: float = 9.81
     weak_ratio: float = 0.1
+    time_stamps: TimeStamps = "actual"
     sensors: SensorNoise = field(default_factory=SensorNoise)
     dynamics: DynamicsNoise = field(default_factory=DynamicsNoise)
     stance: StanceModel = field(default_factory=StanceModel)
@@ -214,3 +227,4 @@ class SmootherConfig:
 
     def __post_init__(self) -> None:
         _check_positive(self)
+        _check_choice("time_stamps", self.time_stamps, ("actual", "regular"))

@@ -23,7 +23,7 @@ from pdr.metrics import evaluate
 from pdr.sim import simulate_preset
 from pdr.smooth import api
 from pdr.smooth.api import SmoothResult
-from pdr.smooth.config import SmootherConfig, SolverOptions
+from pdr.smooth.config import SmootherConfig, SolverOptions, StanceModel
 from pdr.smooth.solver import Status
 
 
@@ -231,7 +231,22 @@ def test_stance_by_default_labels_else_the_learned_detector(walk_dir, walks, tmp
     np.testing.assert_array_equal(learned, detect_stance(walks[0], "learned").stance)
     np.testing.assert_array_equal(labels, walks[0].stance)
     report = json.loads((tmp_path / "out" / "u" / "report.json").read_text())
-    assert report["stance"] == "detector learned" and report["walk"] == str(walk_dir / "u")
+    card = detect_stance(walks[0], "learned").threshold
+    assert report["stance"] == f"detector learned (threshold {card:.4g})"
+    assert report["walk"] == str(walk_dir / "u")
+
+
+def test_the_config_sets_the_learned_detectors_threshold(walk_dir, walks, tmp_path, fake):
+    f = fake()
+    cfg = SmootherConfig(stance=StanceModel(learned_threshold=0.9))
+    so.smooth_many([walk_dir / "w0"], tmp_path / "out", stance="learned", config=cfg,
+                   progress=False)  # fmt: skip
+    (mask,) = f.stances[0]
+    expected = detect_stance(walks[0], "learned", threshold=0.9).stance
+    assert not np.array_equal(expected, detect_stance(walks[0], "learned").stance)
+    np.testing.assert_array_equal(mask, expected)
+    report = json.loads((tmp_path / "out" / "w0" / "report.json").read_text())
+    assert report["stance"] == "detector learned (threshold 0.9)"
 
 
 def test_summary_of_a_real_run(tmp_path, capsys):

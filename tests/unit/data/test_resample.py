@@ -3,6 +3,7 @@ import pytest
 from conftest import gait_walk
 
 from pdr.data import crop, resample
+from pdr.data.resample import regular_times
 from pdr.data.walk import ArrayGeometry, Walk
 from pdr.errors import PdrError
 
@@ -93,3 +94,13 @@ def test_bad_arguments(walk):
         resample(walk, 50.0, method="cubic")
     with pytest.raises(ValueError, match="rate_hz must be positive"):
         resample(walk, 0.0)
+
+
+def test_regular_times_remove_stamp_jitter_and_keep_gaps(rng):
+    n = np.r_[0:300, 303:600]  # three samples dropped after the 300th
+    clock = 0.25 + n * 0.005
+    stamps = clock + rng.uniform(-1.2e-3, 1.2e-3, len(n))  # host jitter, ±24 % of a period
+    fitted = regular_times(stamps)
+    assert np.abs(fitted - clock).max() < 1e-4
+    assert np.abs(np.diff(fitted)[299] - 0.02) < 1e-5  # the gap stays four periods
+    assert np.allclose(regular_times(clock), clock, rtol=0, atol=1e-12)

@@ -23,10 +23,16 @@ def test_unknown_key_and_bad_values_are_errors():
         from_dict(SmootherConfig, {"solver": {"linear_solver": "dense"}})
     with pytest.raises(ConfigError, match="apply_to must be one of"):
         from_dict(SmootherConfig, {"robust": {"apply_to": "zupt"}})
+    with pytest.raises(ConfigError, match=r"learned_threshold must be in \(0, 1\)"):
+        from_dict(SmootherConfig, {"stance": {"learned_threshold": 1.5}})
+    with pytest.raises(ConfigError, match="time_stamps must be one of"):
+        from_dict(SmootherConfig, {"time_stamps": "uniform"})
 
 
-def test_detected_stance_config_differs_from_the_real_walk_config_only_in_its_robust_loss():
+def test_detected_stance_config_differs_from_the_real_walk_config_in_two_settings_only():
     real = load_config(SmootherConfig, config_path("smoother", "real-single-imu.yaml"))
     detected = load_config(SmootherConfig, config_path("smoother", "real-single-imu-detected.yaml"))
     assert detected.robust == Robust(loss="cauchy", scale=3.0, apply_to="stance")
-    assert dataclasses.replace(detected, robust=real.robust) == real
+    assert detected.stance.learned_threshold == 0.75 and real.stance.learned_threshold is None
+    stance = dataclasses.replace(detected.stance, learned_threshold=None)
+    assert dataclasses.replace(detected, robust=real.robust, stance=stance) == real

@@ -261,6 +261,32 @@ def test_robust_stance_down_weights_a_false_stance(truth):
     assert errors["stance"] < 0.05 * errors["sensors"], errors
 
 
+def test_regular_time_stamps_undo_stamp_jitter(truth):
+    from pdr.data.resample import regular_times
+    from pdr.data.walk import ArrayGeometry
+
+    walk, state = truth(ArrayGeometry.single(), n_steps=2, stance_len=20, swing_len=40, seed=7)
+    jitter = np.random.default_rng(7).uniform(-2e-3, 2e-3, walk.n_samples)  # periods 10 ms
+    stamped = dataclasses.replace(walk, t=walk.t + jitter)
+    x0 = _perturbed(state, 7)
+    errors = {}
+    for name, w in (("actual", stamped), ("regular", dataclasses.replace(
+            stamped, t=regular_times(stamped.t)))):  # fmt: skip
+        out = _solve([w], x0)
+        assert out.status == [Status.CONVERGED]
+        errors[name] = float((out.state.p_l - state.p_l).abs().max())
+    # the stamps' jitter is a model error with actual periods; the fitted clock removes it up
+    # to its own fit error (period and offset from 140 jittered stamps)
+    assert errors["regular"] < 0.02 * errors["actual"], errors
+    assert errors["regular"] < 1e-4, errors
+    # smooth(): the option regularizes the periods, the results keep the walk's stamps
+    cfg = dataclasses.replace(EXACT, time_stamps="regular")
+    (res,) = smooth([stamped], config=cfg)
+    (ref,) = smooth([dataclasses.replace(stamped, t=regular_times(stamped.t))], config=EXACT)
+    assert np.array_equal(res.trajectory.t, stamped.t)
+    assert np.allclose(res.trajectory.p_l, ref.trajectory.p_l, rtol=0, atol=1e-9)
+
+
 def test_non_finite_start_fails_without_touching_the_others(truth):
     from pdr.data.walk import ArrayGeometry
 
