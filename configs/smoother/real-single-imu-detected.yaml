@@ -20,10 +20,10 @@
 #   -> 0.75: the lowest mean, a median within 1 mm of the lowest (0.8), further from the rise
 #   at 0.85. With the robust loss overruling false stance, a stricter threshold gives fewer
 #   false stance samples to overrule. (Soft stance, weights p or p^2: medians 0.106 / 0.069.)
-# The loss is not convex: a walk whose estimate is far off can end further off (validation
-# walk 2017-12-15-18-03-05: 0.55 -> 1.31 m; koroglu exp35: 1.19 -> 3.32 m), and with the
-# per-trial labels it discards good zero-velocity samples (training median 0.0458 -> 0.0556),
-# hence not in real-single-imu.yaml. Results: models/README.md, "Downstream".
+# Seen after the choice: the loss is not convex, a walk whose estimate is far off can end
+# further off (validation walk 2017-12-15-18-03-05: 0.55 -> 1.53 m; koroglu exp35: 1.19 ->
+# 3.38 m); with the per-trial labels it discards good zero-velocity samples (training median
+# 0.0458 -> 0.0556), hence not in real-single-imu.yaml. Results: models/README.md, "Downstream".
 gravity: 9.81          # m/s², |g_L|; a walk's meta.json "gravity" wins
 weak_ratio: 0.1        # a bias whose marginal std exceeds this fraction of its prior std is weak
 sensors:

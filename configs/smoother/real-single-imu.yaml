@@ -25,6 +25,10 @@
 #         Huber scale 3            median 0.0458, mean 0.0551: no gain with labels -> off
 #     ... zero angular rate on at sigma 0.05 / 0.15 rad/s: median 0.0479 / 0.0460,
 #         mean 0.0573 / 0.0554 -> off
+#     ... time_stamps regular instead of actual (a steady clock fitted to the stamps, which
+#         jitter by +-25 % of the 5 ms period; pyshoe's own EKF assumes a fixed 5 ms):
+#         median 0.0463, mean 0.0552: no gain -> actual
+#     ... gravity 9.8029 m/s² (pyshoe's value for these trials) instead of 9.81: identical
 #
 # What the search showed: the kinematic chain should follow the IMU as a strapdown integration
 # does (p, v, omega tight; a and alpha free, so a heel strike's jump in rate is a jump in
