@@ -73,7 +73,7 @@ from pdr.data.io import IMU_FILES, read_walk
 from pdr.data.results import read_stance, write_trajectory
 from pdr.data.walk import Walk
 from pdr.detect.classical import CLASSICAL_DETECTORS
-from pdr.detect.registry import DETECTORS, detect_stance
+from pdr.detect.registry import DETECTORS, detect_stance, is_learned
 from pdr.errors import PdrError
 from pdr.metrics import evaluate
 from pdr.smooth import api as smooth_api
@@ -298,8 +298,8 @@ def walk_stance(
         mask, p = read_stance(source, walk)
         described = f"file {source}"
     else:
-        learned = source not in CLASSICAL_DETECTORS
-        res = detect_stance(walk, source, threshold=learned_threshold if learned else None)
+        threshold = learned_threshold if is_learned(source) else None
+        res = detect_stance(walk, source, threshold=threshold)
         mask, p = res.stance, res.p_stance
         described = f"detector {source} (threshold {res.threshold:.4g})"
     if not mask.any():

@@ -44,8 +44,7 @@ from pdr.config import load_config
 from pdr.data.atomic import write_text_atomic
 from pdr.data.io import read_walk
 from pdr.data.walk import Walk
-from pdr.detect.classical import CLASSICAL_DETECTORS
-from pdr.detect.registry import detect_stance
+from pdr.detect.registry import detect_stance, is_learned
 from pdr.detect.scores import PYSHOE_TRAIN, PYSHOE_VALIDATION, PYSHOE_WALKS
 from pdr.ekf import ekf_trajectory
 from pdr.metrics import evaluate
@@ -86,7 +85,7 @@ def stance_masks(
     """The walks' labels (``detector`` None) or a detector's masks (learned: at the threshold)."""
     if detector is None:
         return [np.asarray(w.stance, dtype=bool) for w in walks]
-    threshold = None if detector in CLASSICAL_DETECTORS else learned_threshold
+    threshold = learned_threshold if is_learned(detector) else None
     return [detect_stance(w, detector, threshold=threshold).stance for w in walks]
 
 

@@ -80,6 +80,11 @@ def classical_config(detector: str, window_mode: WindowMode = "sliding") -> Clas
     return (DEFAULTS if window_mode == "sliding" else PYSHOE)[detector]
 
 
+def is_learned(detector: str) -> bool:
+    """Whether a detector name is a learned (ONNX) model: its threshold is a probability."""
+    return detector == "learned" or detector.endswith(".onnx")
+
+
 def _onnx_path(detector: str) -> Path | None:
     """Return the ONNX model a detector name refers to, or None for a classical detector."""
     if detector == "learned":

@@ -247,6 +247,9 @@ def test_the_config_sets_the_learned_detectors_threshold(walk_dir, walks, tmp_pa
     np.testing.assert_array_equal(mask, expected)
     report = json.loads((tmp_path / "out" / "w0" / "report.json").read_text())
     assert report["stance"] == "detector learned (threshold 0.9)"
+    # a classical detector keeps its own threshold (a probability is not a SHOE statistic)
+    shoe = so.walk_stance(walks[0], "shoe", False, learned_threshold=0.9)
+    np.testing.assert_array_equal(shoe.weights, detect_stance(walks[0], "shoe").stance)
 
 
 def test_summary_of_a_real_run(tmp_path, capsys):
