@@ -154,6 +154,10 @@ def smooth_batch(
 ) -> SmootherOutput:
     """Smooth B walks at once on the batch's device and dtype.
 
+    The batch's times and ``stance`` are used as given: ``config.time_stamps`` acts in
+    :func:`smooth`, ``config.stance.learned_threshold`` where a detector's mask is made
+    (:func:`pdr.scaleout.walk_stance`).
+
     Args:
         batch: the walks, padded.
         stance: ``(B, N)`` stance weight in [0, 1] (a 0/1 mask, or probabilities for soft

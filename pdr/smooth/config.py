@@ -88,7 +88,8 @@ class StanceModel:
         learned_threshold: where the stance comes from a learned detector (``learned`` or an
             ``.onnx`` path), the stance probability from which a sample is stance; None: the
             model card's threshold. The smoother's best operating point can differ from the
-            detector's best per-sample F1 (``real-single-imu-detected.yaml``).
+            detector's best per-sample F1 (``real-single-imu-detected.yaml``). Applied where
+            the stance mask is made (``pdr smooth``, :func:`pdr.scaleout.walk_stance`).
     """
 
     sigma_velocity: float = 0.003
