@@ -1,10 +1,14 @@
 # Smoother settings for REAL walks of ONE foot-mounted IMU whose stance comes from a DETECTOR
 # (learned, SHOE, ...), not from per-trial tuned labels. Identical to real-single-imu.yaml (see
 # its header for how every value was chosen; tests/unit/smooth/test_config.py checks that the
-# two agree) except in two places: a Cauchy loss on the stance pseudo-measurements (eqs 9-11,
+# two agree) except in three places: a Cauchy loss on the stance pseudo-measurements (eqs 9-11,
 # robust.apply_to: stance), so that a sample called stance while the foot moves loses its
 # weight instead of stopping the foot, and the learned detector's threshold for the smoother
-# (stance.learned_threshold 0.75; the model card's 0.65 is its best per-sample F1).
+# (stance.learned_threshold 0.75; the model card's 0.65 is its best per-sample F1), and
+# solver.max_iterations 50: the robust loss re-weights the stance rows at every iteration and
+# needs more of them (measured with the shipped detector at 0.75: training walks 5-44
+# iterations, validation 5-19, koroglu 8-28; at 25, 5 of the 30 training walks and koroglu
+# exp35 stopped at max-iterations, with the same errors to 0.1 mm).
 # Use: pdr smooth WALK --stance learned --config configs/smoother/real-single-imu-detected.yaml
 #
 # Chosen on the 30 pyshoe TRAINING walks with the shipped learned detector (threshold 0.65),
@@ -60,7 +64,7 @@ robust:                    # the one difference from real-single-imu.yaml (heade
   scale: 3.0               # whitened units: 0.03 m/s of zero-velocity residual
   apply_to: stance
 solver:
-  max_iterations: 25       # all 30 training walks converge in 4-16 iterations
+  max_iterations: 50       # robust stance: 5-44 iterations on the training walks (header)
   ftol: 1.0e-10
   xtol: 1.0e-10
   gtol: 1.0e-8

@@ -29,10 +29,12 @@ def test_unknown_key_and_bad_values_are_errors():
         from_dict(SmootherConfig, {"time_stamps": "uniform"})
 
 
-def test_detected_stance_config_differs_from_the_real_walk_config_in_two_settings_only():
+def test_detected_stance_config_differs_from_the_real_walk_config_in_three_settings_only():
     real = load_config(SmootherConfig, config_path("smoother", "real-single-imu.yaml"))
     detected = load_config(SmootherConfig, config_path("smoother", "real-single-imu-detected.yaml"))
     assert detected.robust == Robust(loss="cauchy", scale=3.0, apply_to="stance")
     assert detected.stance.learned_threshold == 0.75 and real.stance.learned_threshold is None
+    assert (detected.solver.max_iterations, real.solver.max_iterations) == (50, 25)
     stance = dataclasses.replace(detected.stance, learned_threshold=None)
-    assert dataclasses.replace(detected, robust=real.robust, stance=stance) == real
+    solver = dataclasses.replace(detected.solver, max_iterations=real.solver.max_iterations)
+    assert dataclasses.replace(detected, robust=real.robust, stance=stance, solver=solver) == real
