@@ -327,7 +327,7 @@ def write_outputs(
         "soft": soft, "stance_fraction": stance.fraction, "status": result.status.name.lower(),
         "reason": result.reason, "iterations": result.iterations,
         "cost_history": result.cost_history, "timings_s": result.timings,
-        "determined": result.determined, "config": to_dict(config),
+        "determined": result.determined, "robust": result.robust, "config": to_dict(config),
     }  # fmt: skip
     write_text_atomic(out / "report.json", json.dumps(report, indent=1) + "\n")
 

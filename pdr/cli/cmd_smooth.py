@@ -118,6 +118,11 @@ def run(args: argparse.Namespace) -> int:
         (res,) = smooth([walk], [stance.weights], cfg, soft=args.soft, device=args.device,
                         callback=_progress)  # fmt: skip
         write_outputs(out, walk_path, res, stance, args.soft, cfg)
+        for name, c in res.robust.items():
+            if c["overruled"]:
+                print(f"pdr smooth: the robust loss overruled {c['overruled']} of {c['rows']} "
+                      f"{name} rows (weight < 0.1; {c['down_weighted']} below 0.5): see "
+                      "report.json \"robust\"", file=sys.stderr)  # fmt: skip
         if res.status.name == "FAILED":
             print(f"pdr: warning: the smoother failed on {walk.name}: {res.reason}",
                   file=sys.stderr)  # fmt: skip

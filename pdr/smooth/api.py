@@ -35,6 +35,10 @@ from pdr.smooth.uncertainty import Marginals, determination, marginals, system_f
 
 Tensor = torch.Tensor
 
+#: IRLS weights below which a robust factor's block counts as down-weighted / overruled (for
+#: Cauchy: residuals above 1 and 3 scales; for Huber: above 2 and 10 scales).
+DOWN_WEIGHTED, OVERRULED = 0.5, 0.1
+
 
 @dataclass
 class SmootherOutput:
@@ -50,6 +54,9 @@ class SmootherOutput:
         std: marginal standard deviations.
         bias_ratio: ``{"b_g": (B, K, 3), "b_a": (B, K, 3)}`` median marginal std over prior std.
         weak: same keys, bool: weakly determined biases (ratio > ``weak_ratio``).
+        robust: per robust factor (``"zero_velocity"``, …; empty without a robust loss),
+            ``(B, 3)`` counts of its active blocks at the estimate: all, down-weighted (IRLS
+            weight < :data:`DOWN_WEIGHTED`) and overruled (< :data:`OVERRULED`).
     """
 
     state: SmootherState
@@ -61,6 +68,7 @@ class SmootherOutput:
     std: Marginals
     bias_ratio: dict[str, Tensor]
     weak: dict[str, Tensor]
+    robust: dict[str, Tensor]
 
 
 @dataclass
@@ -73,6 +81,8 @@ class SmoothResult:
         timings: of the whole batch the walk was solved in.
         determined: per bias, the ratio of its marginal std to its prior std and which
             (``"ba1_x"``, …) are weakly determined.
+        robust: per robust factor, ``{"rows", "down_weighted", "overruled"}`` block counts
+            (see :class:`SmootherOutput`); empty without a robust loss.
     """
 
     trajectory: Trajectory
@@ -82,6 +92,7 @@ class SmoothResult:
     cost_history: list[float]
     timings: dict[str, float]
     determined: dict
+    robust: dict
 
 
 def _sub_batch(batch: WalkBatch, i: int) -> WalkBatch:
@@ -215,8 +226,13 @@ def _smooth_batch(
     timings = dict(res.timings)
     timings["uncertainty"] = time.perf_counter() - start
     timings["total"] += timings["uncertainty"]
+    robust = {
+        name: torch.stack([active.sum(-1), (active & (w < DOWN_WEIGHTED)).sum(-1),
+                           (active & (w < OVERRULED)).sum(-1)], -1)
+        for name, (w, active) in problem.robust_weights(res.state).items()
+    }  # fmt: skip
     return SmootherOutput(res.state, res.status, res.reason, res.iterations, res.cost_history,
-                          timings, std, ratio, weak)  # fmt: skip
+                          timings, std, ratio, weak, robust)  # fmt: skip
 
 
 _AXES = ("x", "y", "z")
@@ -253,8 +269,11 @@ def _walk_result(out: SmootherOutput, i: int, walk: Walk, stance: np.ndarray) ->
                 determined["ratio"][key] = float(ratio[k, j])
                 if weak[k, j]:
                     determined["weakly_determined"].append(key)
+    keys = ("rows", "down_weighted", "overruled")
+    robust = {name: dict(zip(keys, map(int, c[i].tolist()), strict=True))
+              for name, c in out.robust.items()}  # fmt: skip
     return SmoothResult(traj, out.status[i], out.reason[i], out.iterations[i],
-                        out.cost_history[i], out.timings, determined)  # fmt: skip
+                        out.cost_history[i], out.timings, determined, robust)  # fmt: skip
 
 
 def smooth(

@@ -179,6 +179,25 @@ class Problem:
             return f.weight * torch.sqrt(drho)[:, None], rho
         return f.weight, s2
 
+    def robust_weights(self, state: SmootherState) -> dict[str, tuple[Tensor, Tensor]]:
+        """IRLS weight ``ρ'(‖r‖²)`` of every block of the robust factors, per walk.
+
+        Returns ``{factor name: (weights (B, M'), active (B, M') bool)}`` (``M'`` blocks per
+        walk; active: a block with a non-zero row weight, e.g. a stance sample); empty without
+        a robust loss. A weight of 1 is a block the loss leaves alone, 0.1 one it overrules
+        (Cauchy: a residual of 3 scales).
+        """
+        if self.robust.loss == "none":
+            return {}
+        out = {}
+        for f in self.factors:
+            if f.robust:
+                rw = self._residual(f, state) * f.weight
+                _, drho = _robust(self.robust.loss, self.robust.scale, rw.square().sum(-1))
+                active = (f.weight != 0).any(-1)
+                out[f.name] = (drho.reshape(self.batch, -1), active.reshape(self.batch, -1))
+        return out
+
     def _residual(self, f: Factor, state: SmootherState) -> Tensor:
         return f.fn(*self._values(f, state), *f.data)
 

@@ -33,7 +33,7 @@ def test_smooth_end_to_end(walk_dir, tmp_path, capsys):
     assert report["status"] == "converged" and report["stance"] == "labels"
     assert report["iterations"] >= 1 and len(report["cost_history"]) >= 2
     assert set(report["timings_s"]) >= {"residuals_jacobians", "assembly", "linear_solve"}
-    assert "ba0_x" in report["determined"]["ratio"]
+    assert "ba0_x" in report["determined"]["ratio"] and report["robust"] == {}
     # a few metres walked: the smoother lands within centimetres of the exact reference
     end_err = np.linalg.norm(traj.p_l[-1, :2] - traj.p_l[0, :2]) - np.linalg.norm(
         walk.ref_p[-1, :2] - walk.ref_p[0, :2]
@@ -55,6 +55,25 @@ def test_smooth_stance_file_and_ekf(walk_dir, tmp_path):
     report = json.loads((out / "report.json").read_text())
     assert report["method"] == "ekf" and report["stance"].startswith("file")
     assert len(read_trajectory(out / "trajectory.csv").t) == walk.n_samples
+
+
+def test_smooth_reports_the_stance_samples_a_robust_loss_overrules(walk_dir, tmp_path, capsys):
+    walk, path = walk_dir
+    stance = walk.stance.copy()
+    lift = np.flatnonzero(np.diff(stance.astype(int)) == -1)[0] + 1  # first swing sample
+    mid = lift + np.flatnonzero(stance[lift:])[0] // 2  # the middle of the first swing
+    stance[mid - 5 : mid + 5] = True  # ten mid-swing samples called stance
+    stance_csv = tmp_path / "stance.csv"
+    write_stance(stance_csv, walk.t, stance)
+    config = tmp_path / "robust.yaml"
+    config.write_text("robust: {loss: cauchy, scale: 3.0, apply_to: stance}\n")
+    out = tmp_path / "out"
+    args = ["smooth", str(path), "--stance", str(stance_csv), "--config", str(config)]
+    assert main([*args, "--max-iter", "30", "--out", str(out)]) == 0
+    robust = json.loads((out / "report.json").read_text())["robust"]
+    assert robust["zero_velocity"]["rows"] == int(stance.sum())
+    assert robust["zero_velocity"]["overruled"] == 10, robust
+    assert "overruled" in capsys.readouterr().err
 
 
 def test_smooth_refuses_a_walk_without_stance(walk_dir, tmp_path, capsys):

@@ -77,7 +77,7 @@ class FakeSmoother:
         q = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
         traj = Trajectory(t=w.t, p_l=np.zeros((n, 3)), q_lb=q, v_l=np.zeros((n, 3)),
                           stance=np.asarray(stance) > 0.5)  # fmt: skip
-        return SmoothResult(traj, Status.CONVERGED, "ftol", 3, [10.0, 2.5], {"total": 0.1}, {})
+        return SmoothResult(traj, Status.CONVERGED, "ftol", 3, [10.0, 2.5], {"total": 0.1}, {}, {})
 
 
 @pytest.fixture

@@ -250,15 +250,20 @@ def test_robust_stance_down_weights_a_false_stance(truth):
     assert speed > 0.05, speed
     bad_walk = dataclasses.replace(walk, stance=wrong)
     x0 = _perturbed(state, 6)
-    errors = {}
+    errors, counts = {}, {}
     for target in ("sensors", "stance"):
         config = SmootherConfig(robust=Robust(loss="cauchy", scale=3.0, apply_to=target))
         out = _solve([bad_walk], x0, config)
         assert out.status[0] != Status.FAILED
         errors[target] = float((out.state.p_l - state.p_l).abs().max())
+        counts[target] = {name: c[0].tolist() for name, c in out.robust.items()}
     # the zero-velocity residuals of the moving samples are many sigmas: Cauchy on the stance
     # pseudo-measurements all but drops them, Cauchy on the sensors cannot
     assert errors["stance"] < 0.05 * errors["sensors"], errors
+    # and the report counts exactly those 10 samples as overruled (weight < 0.1)
+    assert counts["stance"]["zero_velocity"] == [int(wrong.sum()), 10, 10], counts
+    assert set(counts["sensors"]) == {"gyroscope", "accelerometer"}, counts
+    assert counts["sensors"]["gyroscope"][0] == walk.n_samples, counts
 
 
 def test_regular_time_stamps_undo_stamp_jitter(truth):
