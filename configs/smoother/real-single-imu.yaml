@@ -29,6 +29,10 @@
 #         jitter by +-25 % of the 5 ms period; pyshoe's own EKF assumes a fixed 5 ms):
 #         median 0.0463, mean 0.0552: no gain -> actual
 #     ... gravity 9.8029 m/s² (pyshoe's value for these trials) instead of 9.81: identical
+#     ... density_q 0.3 / 3 at these settings: median 0.0487 / 0.0548, mean 0.0559 / 0.0563
+#         -> 1
+#     ... gyro sigma 0.005 / 0.015 rad/s: median 0.0457 / 0.0462, mean 0.0553 / 0.0553:
+#         flat -> pyshoe's 0.0087
 #
 # What the search showed: the kinematic chain should follow the IMU as a strapdown integration
 # does (p, v, omega tight; a and alpha free, so a heel strike's jump in rate is a jump in
