@@ -170,14 +170,17 @@ class Problem:
             out.append(v.reshape(-1, v.shape[-1]))
         return out
 
+    def _loss(self, f: Factor, r: Tensor) -> tuple[Tensor, Tensor]:
+        """``(ρ, ρ')`` per block of ``f``'s weighted residual ``r`` (``ρ = ‖r‖²`` if not robust)."""
+        loss = self.robust.loss if f.robust else "none"
+        return _robust(loss, self.robust.scale, (r * f.weight).square().sum(-1))
+
     def _blocks(self, f: Factor, r: Tensor) -> tuple[Tensor, Tensor]:
         """Per-row weights (incl. IRLS) and per-block cost terms ρ for weighted residuals."""
-        rw = r * f.weight
-        s2 = rw.square().sum(-1)
+        rho, drho = self._loss(f, r)
         if f.robust and self.robust.loss != "none":
-            rho, drho = _robust(self.robust.loss, self.robust.scale, s2)
             return f.weight * torch.sqrt(drho)[:, None], rho
-        return f.weight, s2
+        return f.weight, rho
 
     def robust_weights(self, state: SmootherState) -> dict[str, tuple[Tensor, Tensor]]:
         """IRLS weight ``ρ'(‖r‖²)`` of every block of the robust factors, per walk.
@@ -192,8 +195,7 @@ class Problem:
         out = {}
         for f in self.factors:
             if f.robust:
-                rw = self._residual(f, state) * f.weight
-                _, drho = _robust(self.robust.loss, self.robust.scale, rw.square().sum(-1))
+                _, drho = self._loss(f, self._residual(f, state))
                 active = (f.weight != 0).any(-1)
                 out[f.name] = (drho.reshape(self.batch, -1), active.reshape(self.batch, -1))
         return out
