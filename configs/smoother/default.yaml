@@ -35,9 +35,9 @@ robust:
   apply_to: sensors        # sensors (gyro, accelerometer blocks) | stance (eqs 9-11) | all
 solver:                    # Levenberg-Marquardt, rules in pdr/smooth/solver.py
   max_iterations: 30
-  ftol: 1.0e-10
-  xtol: 1.0e-10
-  gtol: 1.0e-8
+  ftol: 1.0e-10            # |F - F'| (a trial step) or the predicted decrease <= ftol·F
+  xtol: 1.0e-10            # ‖δ‖ <= xtol·(‖x‖ + xtol)
+  gtol: 1.0e-8             # max_j |g_j| / sqrt(H_jj·2F) (cosine of r with J's columns)
   damping: marquardt       # marquardt (D = diag H) | identity
   initial_damping: 1.0e-16
   max_damping: 1.0e+12

@@ -65,9 +65,9 @@ robust:                    # the one difference from real-single-imu.yaml (heade
   apply_to: stance
 solver:
   max_iterations: 50       # robust stance: 5-44 iterations on the training walks (header)
-  ftol: 1.0e-10
-  xtol: 1.0e-10
-  gtol: 1.0e-8
+  ftol: 1.0e-10            # |F - F'| (a trial step) or the predicted decrease <= ftol·F
+  xtol: 1.0e-10            # ‖δ‖ <= xtol·(‖x‖ + xtol)
+  gtol: 1.0e-8             # max_j |g_j| / sqrt(H_jj·2F) (cosine of r with J's columns)
   damping: marquardt
   initial_damping: 1.0e-16
   max_damping: 1.0e+12

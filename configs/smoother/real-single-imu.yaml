@@ -77,9 +77,9 @@ robust:
   scale: 3.0               # whitened units
 solver:
   max_iterations: 25       # all 30 training walks converge in 4-16 iterations
-  ftol: 1.0e-10
-  xtol: 1.0e-10
-  gtol: 1.0e-8
+  ftol: 1.0e-10            # |F - F'| (a trial step) or the predicted decrease <= ftol·F
+  xtol: 1.0e-10            # ‖δ‖ <= xtol·(‖x‖ + xtol)
+  gtol: 1.0e-8             # max_j |g_j| / sqrt(H_jj·2F) (cosine of r with J's columns)
   damping: marquardt
   initial_damping: 1.0e-16
   max_damping: 1.0e+12

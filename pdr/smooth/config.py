@@ -164,9 +164,11 @@ class SolverOptions:
 
     Attributes:
         max_iterations: most LM iterations (accepted or rejected steps).
-        ftol: relative cost decrease that ends the run.
+        ftol: relative cost change (of a trial step, or predicted) that ends the run.
         xtol: step norm relative to the state norm that ends the run.
-        gtol: gradient max-norm that ends the run.
+        gtol: largest cosine between the residual vector and a column of J, i.e.
+            ``max_j |g_j| / sqrt(H_jj · 2F)``, that ends the run (dimensionless).
+            ftol, xtol and gtol are raised to at least 10 ε of the dtype (solver module).
         damping: ``"marquardt"`` (D = diag(H), clamped) or ``"identity"`` (D = I).
         initial_damping: λ of the first iteration.
         max_damping: a walk whose λ grows past this fails.

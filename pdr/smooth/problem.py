@@ -22,7 +22,17 @@ Jacobian reused; those with constant weights too (no robust loss on them) have a
 ``(B, N, nnz)``), so a later linearization assembles only the nonlinear factors' ``JᵀJ`` and
 every factor's ``Jᵀr``.
 
-Memory model (float64, bytes per node of the batch, n = 18 + 6K tangent dimensions):
+Precision: residuals and Jacobians are evaluated in the state's dtype (float32 or float64);
+the cost, the Gauss-Newton blocks and the gradient are accumulated in float64
+(:data:`SYSTEM_DTYPE`) whatever that dtype. The Jacobi-scaled H of a walk has a condition number
+far above float32's 1/ε (the chains of the dynamics leave global modes, such as a drift of
+position, curved only by the priors and the zero-velocity updates), so H rounded to float32, even
+once, loses them: Levenberg-Marquardt then creeps along those modes and stops millimetres away
+from the float64 estimate. A float32 Jacobian only perturbs the problem by O(ε) (the Jacobian of
+a nearby problem); the sums are what must be wide (tests/unit/smooth/test_float32.py).
+
+Memory model (bytes per node of the batch, n = 18 + 6K tangent dimensions; the system is float64
+for a float32 state too):
 
 * the system ``diag`` + ``sub``: ``2 n² · 8`` (28 KB at K = 4, n = 42; 706 KB at K = 32,
   n = 210), allocated once and refilled by every later linearization;
@@ -54,6 +64,9 @@ from pdr.smooth.config import Robust, SmootherConfig
 from pdr.smooth.state import SENSOR_VARIABLES, SmootherState, perturb, tangent_dim, tangent_index
 
 Tensor = torch.Tensor
+
+#: dtype of the cost, the Gauss-Newton system and the step, whatever the state's (module docstring).
+SYSTEM_DTYPE = torch.float64
 
 
 @dataclass(frozen=True)
@@ -204,10 +217,10 @@ class Problem:
         return f.fn(*self._values(f, state), *f.data)
 
     def cost(self, state: SmootherState) -> Tensor:
-        """``(B,)`` cost ½ Σ ρ(‖r‖²) per walk (non-finite where a residual is)."""
-        total = torch.zeros(self.batch, dtype=state.p_l.dtype, device=state.p_l.device)
+        """``(B,)`` float64 cost ½ Σ ρ(‖r‖²) per walk (non-finite where a residual is)."""
+        total = torch.zeros(self.batch, dtype=SYSTEM_DTYPE, device=state.p_l.device)
         for f in self.factors:
-            _, rho = self._blocks(f, self._residual(f, state))
+            _, rho = self._blocks(f, self._residual(f, state).to(SYSTEM_DTYPE))
             total = total + 0.5 * rho.reshape(self.batch, -1).sum(-1)
         return total
 
@@ -294,11 +307,11 @@ class Problem:
     def _constant_system(self, state: SmootherState) -> dict[str, tuple[Tensor, Tensor]]:
         """The constant factors' ``JᵀJ``, assembled once, as its non-zero block entries."""
         if self._constant_jtj is None:
-            diag, sub = self._zeros_system(state.p_l.dtype, state.p_l.device)
+            diag, sub = self._zeros_system(SYSTEM_DTYPE, state.p_l.device)
             for i, f in enumerate(self.factors):
                 if self._constant[i]:
                     _, jac = self._jacobian(i, f, state)
-                    self._add_jtj(i, jac * f.weight[..., None], diag, sub)
+                    self._add_jtj(i, jac.to(SYSTEM_DTYPE) * f.weight[..., None], diag, sub)
             out = {}
             for name, x in (("diag", diag), ("sub", sub)):
                 entries = torch.nonzero((x != 0).flatten(0, 1).any(0)).flatten()
@@ -307,7 +320,7 @@ class Problem:
         return self._constant_jtj
 
     def linearize(self, state: SmootherState, reuse: Linearization | None = None) -> Linearization:
-        """Cost, Gauss-Newton blocks and gradient at ``state``.
+        """Cost, Gauss-Newton blocks and gradient at ``state``, in float64 (module docstring).
 
         Args:
             state: the linearization point.
@@ -316,10 +329,10 @@ class Problem:
                 afterwards.
         """
         b, num, n = self.batch, self.nodes, self.n
-        dtype, device = state.p_l.dtype, state.p_l.device
+        dtype, device = SYSTEM_DTYPE, state.p_l.device
         t0 = time.perf_counter()
         constant = self._constant_system(state)
-        if reuse is not None and reuse.diag.dtype == dtype:
+        if reuse is not None:
             diag, sub = reuse.diag.view(b, num, n * n).zero_(), reuse.sub.view(b, -1, n * n).zero_()
             del reuse
         else:
@@ -332,7 +345,7 @@ class Problem:
         cost = torch.zeros(b, dtype=dtype, device=device)
         for i, f in enumerate(self.factors):
             t0 = time.perf_counter()
-            r, jac = self._jacobian(i, f, state)
+            r, jac = (x.to(dtype) for x in self._jacobian(i, f, state))
             w, rho = self._blocks(f, r)
             cost = cost + 0.5 * rho.reshape(b, -1).sum(-1)
             rw = r * w

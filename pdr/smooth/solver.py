@@ -12,18 +12,25 @@ ratio ``ρ = (F(x) - F(x ⊕ δ)) / (L(0) - L(δ))`` with the predicted decrease
 updated by Nielsen's rule: accepted ``λ ← λ · max(1/3, 1 - (2ρ - 1)³), ν ← 2``; rejected (or
 H + λD not positive definite, or a non-finite trial cost) ``λ ← λ ν, ν ← 2ν``.
 
-Stopping rules per walk (F before, F' after an accepted step; ‖·‖ Euclidean over all nodes):
+Stopping rules per walk (F before, F' after a trial step; ‖·‖ Euclidean over all nodes):
 
-* converged (ftol): ``F - F' <= ftol · F`` after an accepted step, or a predicted decrease
-  ``L(0) - L(δ) <= ftol · F`` (no step can gain more; round-off rejects the rest);
+* converged (ftol): ``|F - F'| <= ftol · F`` for a trial step whose factorization succeeded and
+  whose cost is finite (accepted or not: a step that changes the cost by less than that
+  cannot be told from round-off), or a predicted decrease ``L(0) - L(δ) <= ftol · F`` (no step
+  can gain more);
 * converged (xtol): ``‖δ‖ <= xtol · (‖x‖ + xtol)``, ‖x‖ the norm of every variable but q;
-* converged (gtol): ``max |g| <= gtol`` at the current linearization point;
+* converged (gtol): ``max_j |g_j| / sqrt(D_j · 2F) <= gtol`` at the current linearization
+  point, ``D_j = max(H_jj, min_diagonal)``: the largest cosine between the residual vector and a
+  column of J (MINPACK's rule), free of the units of the variables and of the cost's scale;
 * max_iterations: ``max_iterations`` steps (accepted or rejected) taken;
 * failed: a non-finite cost at the start, or λ > ``max_damping`` (singular or diverging).
 
-ftol and xtol are raised to at least 10 ε of the dtype (ε = 2.2e-16 in float64, 1.2e-7 in
-float32): below that the cost and the step are round-off. A failed walk keeps its last finite
-iterate; the solver itself never turns a finite state into NaN.
+ftol, xtol and gtol are raised to at least 10 ε of the state's dtype (ε = 2.2e-16 in float64,
+1.2e-7 in float32): below that the cost, the step and the gradient are round-off. The cost, H,
+g, the factorization and δ are float64 whatever the state's dtype
+(:data:`pdr.smooth.problem.SYSTEM_DTYPE`; δ is rounded to the state's dtype before ``x ⊕ δ``),
+so λ, ``initial_damping`` and ``max_damping`` mean the same in every dtype. A failed walk keeps
+its last finite iterate; the solver itself never turns a finite state into NaN.
 
 Memory: with ``"seq"`` the factor overwrites H's blocks (then H is rebuilt, at the same state,
 only after an iteration that accepted no step); every linearization refills the previous one's
@@ -122,8 +129,8 @@ def levenberg_marquardt(
     device = state.p_l.device
     lin = problem.linearize(state)
     b = lin.cost.shape[0]
-    floor = 10.0 * torch.finfo(lin.cost.dtype).eps
-    ftol, xtol = max(options.ftol, floor), max(options.xtol, floor)
+    floor = 10.0 * torch.finfo(state.p_l.dtype).eps
+    ftol, xtol, gtol = (max(tol, floor) for tol in (options.ftol, options.xtol, options.gtol))
     cost = lin.cost
     status = [Status.MAX_ITERATIONS] * b
     reason = ["max_iterations"] * b
@@ -144,9 +151,9 @@ def levenberg_marquardt(
     grad = lin.grad
     spent: Linearization | None = None  # blocks overwritten by the factor, kept as buffers
     last_factor: BlockTriFactor | None = None
-    gnorm = lin.grad.abs().flatten(1).amax(-1)
-    mark(gnorm <= options.gtol, Status.CONVERGED, "gtol")
-    active = active & ~(gnorm <= options.gtol)
+    g_hit = _gradient_cosine(lin, options) <= gtol
+    mark(g_hit, Status.CONVERGED, "gtol")
+    active = active & ~g_hit
     for it in range(options.max_iterations):
         if not bool(active.any()):
             break
@@ -171,7 +178,7 @@ def levenberg_marquardt(
         delta = torch.where(ok[:, None, None], delta, torch.zeros_like(delta))
         _sync(device)
         solve_time += time.perf_counter() - t0
-        trial = state.retract(delta)
+        trial = state.retract(delta.to(state.p_l.dtype))
         new_cost = problem.cost(trial)
         pred = 0.5 * ((lam[:, None, None] * dmp * delta * delta).flatten(1).sum(-1)
                       - (grad * delta).flatten(1).sum(-1))  # fmt: skip
@@ -184,8 +191,8 @@ def levenberg_marquardt(
         lam_acc = lam * torch.clamp(1.0 - (2.0 * rho - 1.0) ** 3, min=1.0 / 3.0)
         lam = torch.where(accept, lam_acc, torch.where(active, lam * nu, lam))
         nu = torch.where(accept, torch.full_like(nu, 2.0), torch.where(active, nu * 2.0, nu))
-        ftol_hit = active & ok & (pred <= ftol * cost)
-        ftol_hit |= accept & (cost - new_cost <= ftol * cost)
+        same = torch.isfinite(new_cost) & ((cost - new_cost).abs() <= ftol * cost)
+        ftol_hit = active & ok & ((pred <= ftol * cost) | same)
         xtol_hit = accept & (step <= xtol * (state.additive_norm() + xtol))
         state = trial.select(accept, state)
         cost = torch.where(accept, new_cost, cost)
@@ -204,8 +211,7 @@ def levenberg_marquardt(
             lin = problem.linearize(state, reuse=lin if lin is not None else spent)
             spent = None
             grad = lin.grad
-            gnorm = grad.abs().flatten(1).amax(-1)
-            g_hit = active & (gnorm <= options.gtol)
+            g_hit = active & (_gradient_cosine(lin, options) <= gtol)
             mark(g_hit, Status.CONVERGED, "gtol")
             active = active & ~g_hit
         if callback is not None:
@@ -218,6 +224,13 @@ def levenberg_marquardt(
     timings["linear_solve"] = solve_time
     timings["total"] = time.perf_counter() - start
     return SolverResult(state, status, reason, iterations, history, lin, last_factor, timings)
+
+
+def _gradient_cosine(lin: Linearization, options: SolverOptions) -> Tensor:
+    """``(B,)`` ``max_j |g_j| / sqrt(D_jj · 2F)``, D = clamp(diag(H), min_diagonal, ∞)."""
+    d = lin.diag.diagonal(dim1=-2, dim2=-1).clamp(min=options.min_diagonal)
+    cos = (lin.grad.abs() / d.sqrt()).flatten(1).amax(-1)
+    return cos / torch.sqrt(2.0 * lin.cost).clamp(min=torch.finfo(lin.cost.dtype).tiny)
 
 
 def _reusable(status: list[Status], lam: Tensor, options: SolverOptions) -> bool:

@@ -77,7 +77,7 @@ def marginals(factor: BlockTriFactor, state: SmootherState) -> Marginals:
     var, p_th = factor.marginal_variances(slice(iq, iq + 3))
     ok = factor.ok
     var = var.clamp(min=0.0)
-    j = yaw_jacobian(state.q_lb)
+    j = yaw_jacobian(state.q_lb).to(p_th)
     var_yaw = torch.einsum("...i,...ij,...j->...", j, p_th, j).clamp(min=0.0)
     ig, ia = tangent_index("b_g", k), tangent_index("b_a", k)
     return Marginals(
