@@ -13,6 +13,10 @@ that minimizes the median over them of the EKF's 2-D ARMSE against VICON
 the card are then those of the exported file in onnxruntime on the fixed validation walks at that
 threshold (means over walks and per walk, :func:`pdr.detect.scores.score_stance`), and on
 held-out simulated walks per path and speed.
+
+A checkpoint is data, never code: it is unpickled weights-only (tensors, plain containers and
+numbers, and the data module's :data:`CHECKPOINT_GLOBALS`); one that needs anything else (an
+object whose unpickling could run code) is refused, naming the file and the globals.
 """
 
 from __future__ import annotations
@@ -20,6 +24,9 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import pickle
+import re
+import sys
 import warnings
 from pathlib import Path
 
@@ -30,12 +37,54 @@ from pdr.data.atomic import atomic_path, write_text_atomic
 from pdr.detect.features import FEATURE_NAMES
 from pdr.detect.onnx_detector import OnnxStanceDetector, sha256_file
 from pdr.detect.scores import best_threshold
-from training.data import LabelledWalk, StanceDataModule, split_walk_dirs
+from pdr.errors import PdrError
+from training.data import Augment, LabelledWalk, SimSpec, StanceDataModule, split_walk_dirs
 from training.metrics import mean_scores, walk_scores
 from training.model import StanceDetectorModule, StanceProbability, StanceTCN
 
 OPSET = 18
 THRESHOLDS = np.round(np.arange(0.05, 0.96, 0.01), 2)
+# What our checkpoints hold beyond tensors and plain values: the data module's hyper-parameters
+# where it was built in Python (LightningCLI stores them as dicts).
+CHECKPOINT_GLOBALS = (Augment, SimSpec)
+
+
+def load_checkpoint(
+    path: str | Path, data_dir: str | None = None
+) -> tuple[dict, StanceDetectorModule, StanceDataModule]:
+    """The checkpoint's dict, its network (eval mode) and data module, unpickled weights-only.
+
+    Args:
+        path: a Lightning checkpoint of ``python -m training fit``.
+        data_dir: the data module's walk folder instead of the checkpoint's.
+
+    Raises:
+        PdrError: a missing file, or one that needs globals other than
+            :data:`CHECKPOINT_GLOBALS` (named) or is not a torch checkpoint; nothing of it runs.
+    """
+    override = {} if data_dir is None else {"data_dir": data_dir}
+    load = {"map_location": "cpu", "weights_only": True}
+    try:
+        with torch.serialization.safe_globals(list(CHECKPOINT_GLOBALS)):
+            ckpt = torch.load(path, **load)
+            module = StanceDetectorModule.load_from_checkpoint(path, **load).eval()
+            dm = StanceDataModule.load_from_checkpoint(path, **load, **override)
+    except FileNotFoundError:
+        raise PdrError(f"{path}: checkpoint not found") from None
+    except pickle.UnpicklingError as e:
+        try:
+            unsafe = torch.serialization.get_unsafe_globals_in_checkpoint(path)
+        except ValueError:  # not torch.save's zip format: the unpickler names the first one
+            unsafe = re.findall(r"GLOBAL ([\w.]+)", str(e))[:1]
+        allowed = [f"{c.__module__}.{c.__qualname__}" for c in CHECKPOINT_GLOBALS]
+        unsafe = [g for g in unsafe if g not in allowed]
+        what = f"it needs {', '.join(unsafe)}" if unsafe else "not a torch checkpoint"
+        raise PdrError(
+            f"{path}: refusing to unpickle the checkpoint: {what}; a checkpoint of our training "
+            f"holds only tensors, plain values and {', '.join(allowed)}, and loading anything "
+            "else could run code from the file"
+        ) from None
+    return ckpt, module, dm
 
 
 def export_onnx(net: StanceTCN, path: str | Path, opset: int = OPSET) -> None:
@@ -116,16 +165,12 @@ def main(argv: list[str] | None = None) -> int:
     )  # fmt: skip
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    # A checkpoint of our own training (its hyper-parameters hold dataclasses): full unpickling.
-    ckpt = torch.load(args.ckpt, map_location="cpu", weights_only=False)
-    module = StanceDetectorModule.load_from_checkpoint(
-        args.ckpt, map_location="cpu", weights_only=False
-    ).eval()
+    try:
+        ckpt, module, dm = load_checkpoint(args.ckpt, args.data_dir)
+    except PdrError as e:
+        print(f"{parser.prog}: error: {e}", file=sys.stderr)
+        return 2
     data = ckpt[StanceDataModule.__qualname__]
-    override = {} if args.data_dir is None else {"data_dir": args.data_dir}
-    dm = StanceDataModule.load_from_checkpoint(
-        args.ckpt, map_location="cpu", weights_only=False, **override
-    )
     hparams = dict(dm.hparams)
     out = Path(args.out)
     card_path = out.with_suffix(".json")

@@ -23,7 +23,7 @@ from training.data import (  # noqa: E402
     label_weights,
     split_walk_dirs,
 )
-from training.export import THRESHOLDS  # noqa: E402
+from training.export import THRESHOLDS, load_checkpoint  # noqa: E402
 from training.metrics import mean_scores  # noqa: E402
 from training.model import StanceDetectorModule, StanceTCN  # noqa: E402
 
@@ -133,6 +133,44 @@ def test_cli_fast_dev_run_and_config_errors(toy_data_dir, tmp_path, capsys):
     with pytest.raises(SystemExit):  # jsonargparse rejects a misspelt key
         training_main([*args, "--model.hiden", "8"])
     assert "hiden" in capsys.readouterr().err
+
+
+class _OpensAFile:
+    """Unpickling this creates ``path``: stands for any code a downloaded checkpoint could run."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+@pytest.mark.parametrize("kind", ["zip", "legacy"])
+def test_export_refuses_a_checkpoint_that_would_run_code(tmp_path, capsys, kind):
+    marker, ckpt, out = tmp_path / "pwned", tmp_path / "evil.ckpt", tmp_path / "m.onnx"
+    payload = {"state_dict": {}, "hyper_parameters": {"hidden": _OpensAFile(marker)}}
+    torch.save(payload, ckpt, _use_new_zipfile_serialization=kind == "zip")
+    assert training_main(["export", "--ckpt", str(ckpt), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"error: {ckpt}: refusing to unpickle the checkpoint" in err
+    assert "it needs io.open" in err  # builtins.open pickles as io.open
+    assert not marker.exists() and not out.exists()
+
+
+def test_a_checkpoint_of_a_data_module_built_in_python_loads_weights_only(toy_data_dir, tmp_path):
+    dm = StanceDataModule(data_dir=str(toy_data_dir), **TINY_DATA)  # Augment, SimSpec hparams
+    module = StanceDetectorModule(hidden=8, dilations=(1, 2), lookahead=2)
+    trainer = L.Trainer(
+        fast_dev_run=1, accelerator="cpu", logger=False, enable_checkpointing=False,
+        enable_progress_bar=False, enable_model_summary=False,
+    )  # fmt: skip
+    trainer.fit(module, dm)
+    trainer.save_checkpoint(tmp_path / "p.ckpt")
+    ckpt, loaded, loaded_dm = load_checkpoint(tmp_path / "p.ckpt")
+    assert loaded_dm.hparams.augment == dm.hparams.augment and not loaded.training
+    assert ckpt["StanceDataModule"]["val_walks"] == ["toy0"]
+    for a, b in zip(module.parameters(), loaded.parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
 
 
 def test_missing_train_extra_is_named(monkeypatch, capsys):
