@@ -8,7 +8,7 @@ class PdrError(Exception):
 
 
 class WalkFormatError(PdrError):
-    """A walk that breaks ``shared/walk-format.md``; names the file, and column/row where known.
+    """A walk that breaks ``docs/walk-format.md``; names the file, and column/row where known.
 
     Rows are 1-based data rows of the file (the header is row 0), as a spreadsheet shows them
     less one.

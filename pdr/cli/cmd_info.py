@@ -10,7 +10,10 @@ import numpy as np
 from pdr.data.io import read_walk, walk_source, walk_to_frame
 from pdr.data.walk import Walk
 
-HELP = "validate a walk directory and print a summary (samples, rate, sensors, reference)"
+HELP = (
+    "validate a walk directory and print a summary (samples, rate, sensors, reference, what the "
+    "value screens repaired)"
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -59,6 +62,21 @@ def summarize(walk: Walk, path: str) -> dict:
         "true_accel_bias": walk.bias_a is not None,
         "extra_columns": list(walk.extra),
         "nan_counts": {c: int(n) for c, n in nan.items() if n},
+        **_screen(walk.screen),
+    }
+
+
+def _screen(report: dict) -> dict:
+    """The reader's value-screen findings, JSON-ready (rows 1-based, as in messages)."""
+    return {
+        "glitches": [
+            {"column": g["column"], "count": len(g["rows"]), "rows": (g["rows"][:10] + 1).tolist()}
+            for g in report.get("glitches", [])
+        ],
+        "dropped_sensors": {str(i): r for i, r in report.get("dropped", {}).items()},
+        "clipped": report.get("clipped", []),
+        "gyro_scale": {str(i): f for i, f in report.get("gyro_scale", {}).items()},
+        "gyro_scale_corrected": report.get("gyro_scale_corrected", False),
     }
 
 
@@ -93,8 +111,36 @@ def _text(s: dict) -> str:
         f"true biases: {', '.join(biases) or 'none'}",
         f"extras:     {', '.join(s['extra_columns'])}" if s["extra_columns"] else None,
         f"NaN:        {nan}",
+        *_screen_lines(s),
     ]
     return "\n".join(line for line in lines if line is not None)
+
+
+def _screen_lines(s: dict) -> list[str]:
+    lines = [
+        f"glitches:   {g['column']}: {g['count']} reading(s) set to NaN, rows "
+        + ", ".join(map(str, g["rows"][:5]))
+        + (", …" if g["count"] > 5 else "")
+        for g in s["glitches"]
+    ]
+    lines += [f"dropped:    sensor {i}, {reason}" for i, reason in s["dropped_sensors"].items()]
+    lines += [
+        f"clipped:    {c['column']}: {c['samples']} sample(s) at ±{c['level']:.4g} {c['unit']} "
+        f"in {len(c['spans_s'])} span(s), from t = {c['spans_s'][0][0]:.6g} s"
+        for c in s["clipped"]
+    ]
+    done = "divided out" if s["gyro_scale_corrected"] else "kept as read"
+    lines += [
+        f"gyro scale: sensor {i}: "
+        + ", ".join(
+            f"{a} {f - 1:+.1%}" for a, f in zip("xyz", fs, strict=True) if f == f and f != 1
+        )
+        + f" against the other sensors ({done})"
+        for i, fs in s["gyro_scale"].items()
+    ]
+    return lines or [
+        "screens:    nothing to repair (no glitch, dead sensor, clipping or gyro scale error)"
+    ]
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,6 +1,6 @@
 """Walks in and out.
 
-The in-memory :class:`Walk`, the walk format (``shared/walk-format.md``) and its validation,
+The in-memory :class:`Walk`, the walk format (``docs/walk-format.md``) and its validation,
 crop/resample, the public-dataset loaders, and the estimator result files.
 """
 

@@ -16,6 +16,8 @@ PRESETS = ("mimu22bt", "mimu4444", "single")
 
 # |det R - 1| and |RᵀR - I| above this are not a rotation (JSON round-off is ~1e-9).
 _ROT_TOL = 1e-6
+# Keys of a sensor's optional "range" (walk format v1.1): ± rad/s and ± m/s².
+RANGE_KEYS = ("gyr", "acc")
 
 
 def array_from_dict(data: dict, source: str = "array.json") -> ArrayGeometry:
@@ -23,7 +25,7 @@ def array_from_dict(data: dict, source: str = "array.json") -> ArrayGeometry:
     sensors = data.get("sensors") if isinstance(data, dict) else None
     if not isinstance(sensors, list) or not sensors:
         raise WalkFormatError(source, "expected an object with a non-empty list 'sensors'")
-    p_b, r_sb = [], []
+    p_b, r_sb, ranges = [], [], []
     for i, s in enumerate(sensors):
         where = f"sensors[{i}]"
         if s.get("id", i) != i:
@@ -51,7 +53,31 @@ def array_from_dict(data: dict, source: str = "array.json") -> ArrayGeometry:
             )
         p_b.append(p)
         r_sb.append(r)
-    return ArrayGeometry(str(data.get("name", Path(source).stem)), np.stack(p_b), np.stack(r_sb))
+        ranges.append(_range(s.get("range"), f"{where}: range", source))
+    rng = np.array(ranges) if np.isfinite(ranges).any() else None
+    return ArrayGeometry(
+        str(data.get("name", Path(source).stem)), np.stack(p_b), np.stack(r_sb), rng
+    )
+
+
+def _range(value, where: str, source: str) -> list[float]:
+    """``[gyr, acc]`` of an optional ``"range": {"gyr": rad/s, "acc": m/s²}`` (NaN if absent)."""
+    if value is None:
+        return [np.nan, np.nan]
+    if not isinstance(value, dict) or not value or set(value) - set(RANGE_KEYS):
+        raise WalkFormatError(
+            source, f"{where}: expected an object with 'gyr' (rad/s) and/or 'acc' (m/s²)"
+        )
+    out = []
+    for key in RANGE_KEYS:
+        v = value.get(key)
+        ok = v is None or (
+            isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) and v > 0
+        )
+        if not ok:
+            raise WalkFormatError(source, f"{where}.{key}: must be a positive number, found {v!r}")
+        out.append(np.nan if v is None else float(v))
+    return out
 
 
 def array_to_dict(geo: ArrayGeometry, notes: str | None = None) -> dict:
@@ -63,6 +89,10 @@ def array_to_dict(geo: ArrayGeometry, notes: str | None = None) -> dict:
         {"id": i, "p_B": geo.p_b[i].tolist(), "R_SB": geo.r_sb[i].tolist()}
         for i in range(geo.n_sensors)
     ]
+    if geo.ranges is not None:
+        for s, r in zip(out["sensors"], geo.ranges, strict=True):
+            if given := {k: float(v) for k, v in zip(RANGE_KEYS, r, strict=True) if np.isfinite(v)}:
+                s["range"] = given
     return out
 
 

@@ -1,6 +1,6 @@
 """Read and write walk directories (``imu.csv`` or ``imu.parquet``, ``array.json``, ``meta.json``).
 
-The format is ``shared/walk-format.md``. Reading validates (:mod:`pdr.data.validate`); writing
+The format is ``docs/walk-format.md``. Reading validates (:mod:`pdr.data.validate`); writing
 keeps full float64 precision (CSV floats are written as their shortest round-trip repr) and goes
 file by file through :mod:`pdr.data.atomic`, so a failed write leaves every file either old and
 whole or new and whole.
@@ -17,12 +17,12 @@ import pandas as pd
 
 from pdr.data.array import read_array, write_array
 from pdr.data.atomic import atomic_path, write_text_atomic
+from pdr.data.screen import screen_values
 from pdr.data.validate import (
     AXES,
     REF_P,
     REF_Q,
     check_columns,
-    check_units,
     check_values,
     known_columns,
     sensor_columns,
@@ -124,10 +124,12 @@ def frame_to_walk(df: pd.DataFrame, array: ArrayGeometry, meta: dict, source: st
     def group(cols):
         return df[list(cols)].to_numpy(dtype=float) if cols[0] in df else None
 
+    t = df["t"].to_numpy(dtype=float)
+    gyr, acc, report = screen_values(t, block("gyr"), block("acc"), array, source)
     walk = Walk(
-        t=df["t"].to_numpy(dtype=float),
-        gyr=block("gyr"),
-        acc=block("acc"),
+        t=t,
+        gyr=gyr,
+        acc=acc,
         array=array,
         stance=df["stance"].to_numpy(dtype=float) == 1 if "stance" in df else None,
         ref_p=group(REF_P),
@@ -136,11 +138,33 @@ def frame_to_walk(df: pd.DataFrame, array: ArrayGeometry, meta: dict, source: st
         bias_a=block("ba"),
         meta=meta,
         extra={c: df[c].to_numpy() for c in extras},
+        dropped_sensors=tuple(report["dropped"]),
+        screen=report,
     )
-    check_units(walk.t, walk.gyr, walk.acc, source)
     warn_sampling(walk.t, source)
     warn_missing(df, sensor_columns("gyr", k) + sensor_columns("acc", k), source)
     return walk
+
+
+# Separators people use instead of the format's comma, named in the message.
+_DELIMITERS = {";": "semicolon", "\t": "tab", "|": "vertical bar", " ": "space"}
+
+
+def _check_delimiter(imu: Path) -> None:
+    """Refuse a CSV whose header is separated by something other than commas."""
+    with open(imu, encoding="utf-8", errors="replace") as f:
+        header = f.readline().strip()
+    if "," in header:
+        return
+    for sep, name in _DELIMITERS.items():
+        if len(header.split(sep)) > 1:
+            raise WalkFormatError(
+                imu,
+                f"the header is separated by {sep!r} ({name}), not commas: the walk format "
+                "wants comma-separated values with '.' as decimal point (e.g. pandas "
+                "to_csv(..., sep=','))",
+                row=0,
+            )
 
 
 def _imu_file(path: Path) -> Path:
@@ -187,13 +211,17 @@ def read_walk(path: str | Path) -> Walk:
 
     Raises:
         WalkFormatError: naming the file, column and (1-based data) row of the first problem:
-            missing or misnamed columns, sensors that do not match array.json, non-numeric
-            values, ±inf, NaN in t, t not strictly increasing, stance not 0/1, a rotation that
-            is not proper, gyroscopes in deg/s, accelerometers in g or mg.
+            a CSV not separated by commas, missing or misnamed columns, sensors that do not
+            match array.json, non-numeric values, ±inf, NaN in t, t not strictly increasing,
+            t in ms/µs/ns, stance not 0/1, a rotation that is not proper, gyroscopes in deg/s,
+            accelerometers in g or mg, the value screens' refusals (:mod:`pdr.data.screen`:
+            too many glitches, a dead single IMU or a dead array, a geometry the gyros
+            contradict).
 
     Warns:
         WalkFormatWarning: irregular sampling (jitter, gaps), NaN sensor values (count per
-            column), column names close to the format's.
+            column), column names close to the format's, the value screens' repairs (glitches
+            and clipped readings set to NaN, dead sensors of an array dropped).
     """
     path = Path(path)
     imu = _imu_file(path)
@@ -202,6 +230,7 @@ def read_walk(path: str | Path) -> Walk:
     meta.setdefault("name", path.resolve().name)
     try:
         if imu.suffix == ".csv":
+            _check_delimiter(imu)
             df = pd.read_csv(imu)
         else:
             df = pd.read_parquet(imu)

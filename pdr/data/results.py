@@ -1,4 +1,4 @@
-"""Estimator outputs: ``trajectory.csv`` and ``stance.csv`` (``shared/walk-format.md``).
+"""Estimator outputs: ``trajectory.csv`` and ``stance.csv`` (``docs/walk-format.md``).
 
 Writes are atomic (:mod:`pdr.data.atomic`); floats keep full float64 precision.
 """

@@ -1,4 +1,4 @@
-"""Checks of a walk's columns and values against ``shared/walk-format.md``.
+"""Checks of a walk's columns and values against ``docs/walk-format.md``.
 
 Errors (:class:`pdr.errors.WalkFormatError`) name the file, the column and the 1-based data row.
 Irregular sampling and missing sensor values are legal and only warned about
@@ -46,6 +46,15 @@ GYR_REST_MAX = 1.0
 # Accelerometer norm (median over rest samples, else over all): ~9.8 in m/s², ~1 in g, ~1000 mg.
 G_UNITS = (0.3, 3.0)
 MG_UNITS = (300.0, 3000.0)
+# The unit statistics use at most UNIT_ROWS samples: the whole walk up to that length (every
+# public walk), else UNIT_BLOCKS evenly spaced contiguous blocks (rest windows stay whole).
+UNIT_ROWS = 50_000
+UNIT_BLOCKS = 50
+# Time units: a median period above TIME_MAX_PERIOD s is no IMU's; where milli-, micro- or
+# nanoseconds turn it into a rate of 10 Hz to 10 kHz, t is in that unit.
+TIME_MAX_PERIOD = 0.5
+TIME_UNITS = (("milliseconds", "1000"), ("microseconds", "1e6"), ("nanoseconds", "1e9"))
+PLAUSIBLE_PERIOD = (1e-4, 0.1)  # s: 10 kHz to 10 Hz
 
 
 class WalkFormatWarning(UserWarning):
@@ -173,7 +182,8 @@ def check_values(df: pd.DataFrame, source: str, extras: list[str]) -> None:
 
     Raises:
         WalkFormatError: no samples; non-numeric values; ±inf anywhere; NaN in t; t not strictly
-            increasing; stance not 0/1; a reference quaternion that is not unit norm.
+            increasing; t in ms, µs or ns; stance not 0/1; a reference quaternion that is not
+            unit norm.
     """
     if len(df) < 2:
         raise WalkFormatError(source, f"a walk needs at least 2 samples, found {len(df)}")
@@ -206,6 +216,7 @@ def check_values(df: pd.DataFrame, source: str, extras: list[str]) -> None:
             column="t",
             row=i + 1,
         )
+    check_time_unit(t, source)
     if "stance" in df:
         s = df["stance"].to_numpy(dtype=float)
         bad = ~np.isin(s, (0.0, 1.0))
@@ -228,22 +239,47 @@ def check_values(df: pd.DataFrame, source: str, extras: list[str]) -> None:
             )
 
 
+def check_time_unit(t: np.ndarray, source: str) -> None:
+    """Refuse a ``t`` whose median period says milli-, micro- or nanoseconds (see TIME_UNITS)."""
+    med = float(np.median(np.diff(t)))
+    if med <= TIME_MAX_PERIOD:
+        return
+    for unit, per_s in TIME_UNITS:
+        if PLAUSIBLE_PERIOD[0] <= med / float(per_s) <= PLAUSIBLE_PERIOD[1]:
+            raise WalkFormatError(
+                source,
+                f"t looks like {unit}, not seconds: the median period is {med:.4g}, as seconds "
+                f"no IMU's rate ({1 / med:.3g} Hz), as {unit} {float(per_s) / med:.4g} Hz; "
+                f"divide t by {per_s}",
+                column="t",
+            )
+
+
 def _window_var(x: np.ndarray, n: int) -> np.ndarray:
-    """Variance summed over the last axis, of each window x[j:j+n] (T-n+1 windows)."""
-    c1 = np.cumsum(np.concatenate([np.zeros((1, 3)), x]), axis=0)
-    c2 = np.cumsum(np.concatenate([np.zeros((1, 3)), x * x]), axis=0)
+    """Variance summed over the last axis, of each window x[j:j+n] (T-n+1 windows).
+
+    NaN where the window holds a NaN (only those windows). The data are centred on their median
+    first, so that the running sums keep their precision.
+    """
+    bad = np.isnan(x).any(axis=1)
+    x = np.where(bad[:, None], 0.0, x - np.nanmedian(x, axis=0))
+    zero = np.zeros((1, 3))
+    c1 = np.cumsum(np.concatenate([zero, x]), axis=0)
+    c2 = np.cumsum(np.concatenate([zero, x * x]), axis=0)
+    nbad = np.cumsum(np.concatenate([[0], bad]))
     mean = (c1[n:] - c1[:-n]) / n
-    return ((c2[n:] - c2[:-n]) / n - mean * mean).sum(axis=1)
+    var = ((c2[n:] - c2[:-n]) / n - mean * mean).sum(axis=1)
+    return np.where(nbad[n:] - nbad[:-n] > 0, np.nan, var)
 
 
 def check_units(t: np.ndarray, gyr: np.ndarray, acc: np.ndarray, source: str) -> None:
     """Reject gyroscopes that look like deg/s and accelerometers that look like g or mg.
 
-    Per sensor i: the 99th percentile of |gyr_i| must stay below ``GYR_P99_MAX`` rad/s; on
-    rest-like samples (accelerometer vector steady within ``REST_STEADY`` of its norm over
-    ``REST_WINDOW_S``) the median |gyr_i| must stay below ``GYR_REST_MAX`` rad/s; the median
-    |acc_i| (over rest samples where there are ``REST_MIN_SAMPLES``, else over all) must not be
-    ≈ 1 (g) or ≈ 1000 (mg).
+    Per sensor i (over at most ``UNIT_ROWS`` samples): the 99th percentile of |gyr_i| must stay
+    below ``GYR_P99_MAX`` rad/s; on rest-like samples (accelerometer vector steady within
+    ``REST_STEADY`` of its norm over ``REST_WINDOW_S``) the median |gyr_i| must stay below
+    ``GYR_REST_MAX`` rad/s; the median |acc_i| (over rest samples where there are
+    ``REST_MIN_SAMPLES``, else over all) must not be ≈ 1 (g) or ≈ 1000 (mg).
 
     Args:
         t: ``(T,)`` s.
@@ -251,10 +287,16 @@ def check_units(t: np.ndarray, gyr: np.ndarray, acc: np.ndarray, source: str) ->
         acc: ``(T, K, 3)`` claimed m/s².
         source: the file, for messages.
     """
+    if len(t) > UNIT_ROWS:
+        size = UNIT_ROWS // UNIT_BLOCKS
+        starts = np.linspace(0, len(t) - size, UNIT_BLOCKS).astype(int)
+        rows = (starts[:, None] + np.arange(size)).ravel()
+        t, gyr, acc = t[rows], gyr[rows], acc[rows]
     n = max(3, int(round(REST_WINDOW_S / np.median(np.diff(t)))))
-    for i in range(gyr.shape[1]):
-        g = np.linalg.norm(gyr[:, i], axis=1)
-        a = np.linalg.norm(acc[:, i], axis=1)
+    gyr, acc = (np.ascontiguousarray(x.transpose(1, 0, 2)) for x in (gyr, acc))  # (K, T, 3)
+    for i in range(gyr.shape[0]):
+        g = np.linalg.norm(gyr[i], axis=1)
+        a = np.linalg.norm(acc[i], axis=1)
         g_ok, a_ok = g[np.isfinite(g)], a[np.isfinite(a)]
         if g_ok.size and (p99 := np.percentile(g_ok, 99)) > GYR_P99_MAX:
             raise WalkFormatError(
@@ -268,7 +310,7 @@ def check_units(t: np.ndarray, gyr: np.ndarray, acc: np.ndarray, source: str) ->
         rest = np.zeros(len(t), dtype=bool)
         if len(t) >= n:
             with np.errstate(invalid="ignore"):
-                steady = _window_var(acc[:, i], n) < (REST_STEADY * np.median(a_ok)) ** 2
+                steady = _window_var(acc[i], n) < (REST_STEADY * np.median(a_ok)) ** 2
             rest[n // 2 : n // 2 + steady.size] = steady
         rest &= np.isfinite(g) & np.isfinite(a)
         if rest.sum() >= REST_MIN_SAMPLES:

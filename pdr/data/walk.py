@@ -1,4 +1,4 @@
-"""The in-memory walk: one recording of a foot-mounted IMU array, per ``shared/walk-format.md``.
+"""The in-memory walk: one recording of a foot-mounted IMU array, per ``docs/walk-format.md``.
 
 Shapes: T samples, K sensors. Units SI: s, rad/s, m/s², m. Sensor readings are in each sensor's
 own frame S_i; the reference pose is of the tracked point in the local level frame L (z up).
@@ -24,11 +24,14 @@ class ArrayGeometry:
         name: a label, e.g. ``"mimu22bt"``.
         p_b: ``(K, 3)`` m, position of sensor i in the body frame B.
         r_sb: ``(K, 3, 3)``, rotation R^{S_i B} mapping body-frame vectors into sensor frame S_i.
+        ranges: ``(K, 2)`` each sensor's measurement range (± rad/s of the gyro, ± m/s² of the
+            accelerometer; NaN where not given), from array.json's optional ``range``, or None.
     """
 
     name: str
     p_b: np.ndarray
     r_sb: np.ndarray
+    ranges: np.ndarray | None = None
 
     @property
     def n_sensors(self) -> int:
@@ -58,6 +61,9 @@ class Walk:
         meta: the contents of meta.json (``name``, ``source``, ``license``, ``notes``,
             ``gravity``, …).
         extra: further per-sample columns of imu.csv kept verbatim, name → ``(T,)``.
+        dropped_sensors: sensors the reader found dead and dropped (their readings are NaN).
+        screen: what the reader's value screens found and did (:func:`pdr.data.screen.
+            screen_values`: ``glitches``, ``dropped``, ``clipped``); empty for a walk not read.
     """
 
     t: np.ndarray
@@ -71,6 +77,8 @@ class Walk:
     bias_a: np.ndarray | None = None
     meta: dict = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
+    dropped_sensors: tuple[int, ...] = ()
+    screen: dict = field(default_factory=dict)
 
     @property
     def n_samples(self) -> int:

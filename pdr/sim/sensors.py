@@ -73,6 +73,8 @@ class SensorConfig:
         acc_lsb: m/s² quantization step, or None.
         gyr_range: rad/s saturation (±2000 °/s), or None.
         acc_range: m/s² saturation (±16 g), or None.
+        clipped_sensors: the sensors that saturate at ``gyr_range``/``acc_range``; None: all
+            (e.g. ``(1,)`` with ``acc_range = 2 g``: one low-range part in the array).
         jitter: s, standard deviation of the sampling instants around the nominal grid
             (truncated at ±0.45 sample periods so that ``t`` stays increasing); ``t`` records
             the true instants.
@@ -90,6 +92,7 @@ class SensorConfig:
     acc_lsb: float | None = None
     gyr_range: float | None = float(np.deg2rad(2000.0))
     acc_range: float | None = 16.0 * STANDARD_G
+    clipped_sensors: tuple[int, ...] | None = None
     jitter: float = 0.0
     drop: float = 0.0
     missing: float = 0.0
@@ -122,11 +125,15 @@ def _bias(
     return b.T.reshape(len(t), k, 3)
 
 
-def _finish(y: np.ndarray, lsb: float | None, rng_: float | None) -> np.ndarray:
+def _finish(
+    y: np.ndarray, lsb: float | None, rng_: float | None, sensors: tuple[int, ...] | None
+) -> np.ndarray:
+    """Quantize ``y (N, K, 3)``, then saturate ``sensors`` (None: all) at ``±rng_``."""
     if lsb is not None:
         y = lsb * np.round(y / lsb)
     if rng_ is not None:
-        y = np.clip(y, -rng_, rng_)
+        which = slice(None) if sensors is None else list(sensors)
+        y[:, which] = np.clip(y[:, which], -rng_, rng_)
     return y
 
 
@@ -183,5 +190,6 @@ def measure(
         + bias_a
         + cfg.acc_noise * sq * rng.standard_normal(acc.shape)
     )
-    return _finish(gyr, cfg.gyr_lsb, cfg.gyr_range), _finish(acc, cfg.acc_lsb, cfg.acc_range), \
-        bias_g, bias_a  # fmt: skip
+    clip = cfg.clipped_sensors
+    return _finish(gyr, cfg.gyr_lsb, cfg.gyr_range, clip), \
+        _finish(acc, cfg.acc_lsb, cfg.acc_range, clip), bias_g, bias_a  # fmt: skip

@@ -15,14 +15,16 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import time
+import warnings
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
 from pdr.data.resample import regular_times
 from pdr.data.trajectory import Trajectory
+from pdr.data.validate import WalkFormatWarning
 from pdr.data.walk import Walk, WalkBatch, to_batch
 from pdr.ekf import run_ekf
 from pdr.errors import PdrError
@@ -38,6 +40,12 @@ Tensor = torch.Tensor
 #: IRLS weights below which a robust factor's block counts as down-weighted / overruled (for
 #: Cauchy: residuals above 1 and 3 scales; for Huber: above 2 and 10 scales).
 DOWN_WEIGHTED, OVERRULED = 0.5, 0.1
+#: A walk needs at least MIN_STANCE_PHASES stance phases of at least MIN_STANCE_S each: one
+#: phase (or a few samples) leaves the velocity, and so the drift, unconstrained between them.
+MIN_STANCE_PHASES, MIN_STANCE_S = 2, 0.05
+#: s: a gap in the samples longer than this, not between two stance samples, leaves the motion
+#: in it unobserved (a step is ~0.5 s): the positions after it can be off by the distance walked.
+UNOBSERVED_GAP_S = 0.1
 
 
 @dataclass
@@ -83,6 +91,10 @@ class SmoothResult:
             (``"ba1_x"``, …) are weakly determined.
         robust: per robust factor, ``{"rows", "down_weighted", "overruled"}`` block counts
             (see :class:`SmootherOutput`); empty without a robust loss.
+        dropped_sensors: sensors left out (dropped by the reader, or without any reading):
+            their biases and bias std columns are NaN and not in ``determined``.
+        unobserved_gaps: ``[t_before, t_after]`` (s) of every gap in the samples longer than
+            :data:`UNOBSERVED_GAP_S` outside stance: motion the data do not show.
     """
 
     trajectory: Trajectory
@@ -93,6 +105,8 @@ class SmoothResult:
     timings: dict[str, float]
     determined: dict
     robust: dict
+    dropped_sensors: list[int] = field(default_factory=list)
+    unobserved_gaps: list[list[float]] = field(default_factory=list)
 
 
 def _sub_batch(batch: WalkBatch, i: int) -> WalkBatch:
@@ -238,10 +252,17 @@ def _smooth_batch(
 _AXES = ("x", "y", "z")
 
 
+def dropped_sensors(walk: Walk) -> list[int]:
+    """The walk's dropped sensors and those without a single finite reading."""
+    silent = ~(np.isfinite(walk.gyr).any(axis=(0, 2)) | np.isfinite(walk.acc).any(axis=(0, 2)))
+    return sorted(set(walk.dropped_sensors) | set(np.flatnonzero(silent).tolist()))
+
+
 def _walk_result(out: SmootherOutput, i: int, walk: Walk, stance: np.ndarray) -> SmoothResult:
-    """Cut walk ``i`` out of a batch result."""
+    """Cut walk ``i`` out of a batch result; a dropped sensor's biases become NaN."""
     m = walk.n_samples
     s = out.state
+    dropped = dropped_sensors(walk)
 
     def np_(x: Tensor) -> np.ndarray:
         return x[i, :m].detach().cpu().numpy().astype(np.float64)
@@ -255,15 +276,20 @@ def _walk_result(out: SmootherOutput, i: int, walk: Walk, stance: np.ndarray) ->
             for k in range(walk.n_sensors):
                 for j, axis in enumerate(_AXES):
                     std[f"std_{name}{k}_{axis}"] = np_(key[:, :, k, j])
+                    if k in dropped:
+                        std[f"std_{name}{k}_{axis}"][:] = np.nan
+    b_g, b_a = np_(s.b_g), np_(s.b_a)
+    b_g[:, dropped] = np.nan
+    b_a[:, dropped] = np.nan
     traj = Trajectory(
-        t=walk.t.copy(), p_l=np_(s.p_l), q_lb=np_(s.q_lb), v_l=np_(s.v_l), b_g=np_(s.b_g),
-        b_a=np_(s.b_a), stance=np.asarray(stance) > 0.5, std=std,
+        t=walk.t.copy(), p_l=np_(s.p_l), q_lb=np_(s.q_lb), v_l=np_(s.v_l), b_g=b_g, b_a=b_a,
+        stance=np.asarray(stance) > 0.5, std=std,
     )  # fmt: skip
     determined: dict = {"covariance_ok": bool(out.std.ok[i]), "ratio": {}, "weakly_determined": []}
     for name, col in (("b_g", "bg"), ("b_a", "ba")):
         ratio = out.bias_ratio[name][i].cpu().numpy()
         weak = out.weak[name][i].cpu().numpy()
-        for k in range(walk.n_sensors):
+        for k in (k for k in range(walk.n_sensors) if k not in dropped):
             for j, axis in enumerate(_AXES):
                 key = f"{col}{k}_{axis}"
                 determined["ratio"][key] = float(ratio[k, j])
@@ -273,7 +299,45 @@ def _walk_result(out: SmootherOutput, i: int, walk: Walk, stance: np.ndarray) ->
     robust = {name: dict(zip(keys, map(int, c[i].tolist()), strict=True))
               for name, c in out.robust.items()}  # fmt: skip
     return SmoothResult(traj, out.status[i], out.reason[i], out.iterations[i],
-                        out.cost_history[i], out.timings, determined, robust)  # fmt: skip
+                        out.cost_history[i], out.timings, determined, robust,
+                        dropped)  # fmt: skip
+
+
+def stance_phases(t: np.ndarray, stance: np.ndarray) -> int:
+    """Number of runs of ``stance`` lasting at least :data:`MIN_STANCE_S`.
+
+    A run of samples ``a..b`` lasts ``t[b] - t[a]`` plus one median period (each sample stands
+    for one period).
+    """
+    d = np.diff(np.concatenate([[0], stance.astype(np.int8), [0]]))
+    start, end = np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
+    period = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    return int(np.sum(t[end] - t[start] + period >= MIN_STANCE_S * (1 - 1e-9)))
+
+
+def unobserved_gaps(t: np.ndarray, stance: np.ndarray) -> list[list[float]]:
+    """``[t_before, t_after]`` of the gaps longer than :data:`UNOBSERVED_GAP_S` outside stance.
+
+    A gap between two stance samples is harmless (the foot rests); any other leaves the motion
+    in it unobserved.
+    """
+    k = np.flatnonzero((np.diff(t) > UNOBSERVED_GAP_S) & ~(stance[:-1] & stance[1:]))
+    return [[float(t[i]), float(t[i + 1])] for i in k]
+
+
+def _warn_gaps(name: str, gaps: list[list[float]]) -> None:
+    if not gaps:
+        return
+    longest = max(b - a for a, b in gaps)
+    listed = ", ".join(f"{a:.6g}–{b:.6g} s" for a, b in gaps[:5]) + (", …" if len(gaps) > 5 else "")
+    warnings.warn(
+        f"{name}: {len(gaps)} gap(s) in the samples longer than {UNOBSERVED_GAP_S:g} s outside "
+        f"stance (t = {listed}; the longest {longest:.3g} s): the motion in them is not observed, "
+        "so the positions after a gap can be off by the distance walked in it (report.json "
+        '"unobserved_gaps")',
+        WalkFormatWarning,
+        stacklevel=3,
+    )
 
 
 def smooth(
@@ -301,7 +365,8 @@ def smooth(
         callback: called after every LM iteration.
 
     Raises:
-        PdrError: a walk without stance information, or with no stance sample at all.
+        PdrError: a walk without stance information, with no stance sample at all, or with
+            fewer than :data:`MIN_STANCE_PHASES` stance phases of :data:`MIN_STANCE_S`.
     """
     cfg = config or SmootherConfig()
     if stances is None:
@@ -320,6 +385,12 @@ def smooth(
                 f"{w.name}: no stance phase at all; the smoother needs zero-velocity samples "
                 "(check the detector or its threshold)"
             )
+        if (n := stance_phases(w.t, s > 0.5)) < MIN_STANCE_PHASES:
+            raise PdrError(
+                f"{w.name}: {n} stance phase(s) of at least {MIN_STANCE_S * 1e3:g} ms; the "
+                f"smoother needs {MIN_STANCE_PHASES} or more to constrain the drift between "
+                "them (check the detector or its threshold)"
+            )
         weights.append(s)
     if cfg.time_stamps == "regular":
         timed = [dataclasses.replace(w, t=regular_times(w.t)) for w in walks]
@@ -327,5 +398,9 @@ def smooth(
         timed = walks
     batch = to_batch(timed, stance=weights, dtype=dtype, device=device)
     gravity = torch.tensor([w.gravity(cfg.gravity) for w in walks], dtype=dtype, device=device)
+    gaps = [unobserved_gaps(w.t, s > 0.5) for w, s in zip(walks, weights, strict=True)]
+    for w, g in zip(walks, gaps, strict=True):
+        _warn_gaps(w.name, g)
     out = smooth_batch(batch, batch.stance, cfg, gravity=gravity, callback=callback)
-    return [_walk_result(out, i, w, weights[i]) for i, w in enumerate(walks)]
+    return [dataclasses.replace(_walk_result(out, i, w, weights[i]), unobserved_gaps=gaps[i])
+            for i, w in enumerate(walks)]  # fmt: skip

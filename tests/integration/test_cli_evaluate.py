@@ -22,8 +22,9 @@ def walk_dir(tmp_path):
     p = np.stack([np.cos(t), np.sin(t), 0.02 * np.sin(5 * t)], 1)
     r = quat_to_matrix(so3_exp(torch.from_numpy(np.c_[0 * t, 0 * t, t])))
     b = np.full((n, 1, 3), 0.01)
+    noise = 1e-3 * np.random.default_rng(0).standard_normal((2, n, 1, 3))  # a live (not dead) IMU
     walk = Walk(
-        t=t, gyr=np.zeros((n, 1, 3)), acc=np.tile([0.0, 0.0, 9.81], (n, 1, 1)),
+        t=t, gyr=noise[0], acc=np.tile([0.0, 0.0, 9.81], (n, 1, 1)) + noise[1],
         array=ArrayGeometry.single(), stance=np.arange(n) % 50 < 20, ref_p=p,
         ref_q=matrix_to_quat(r).numpy(), bias_g=b, bias_a=b, meta={"name": "circle"},
     )  # fmt: skip
