@@ -10,12 +10,22 @@ or a list of walk paths, and writes, for every walk, ``OUT/<name>/trajectory.csv
   as ``__`` (``walks/lab/w01`` and ``walks/field/w01`` become ``lab__w01`` and ``field__w01``).
 * Batches: walks of one array geometry, sorted by length, ``batch_size`` at a time: one
   smoother call per batch, padding kept small.
-* Resume: a walk whose ``report.json`` has a finished status (``converged`` or
-  ``max_iterations``) and whose ``trajectory.csv`` and ``row.json`` exist is not redone. Each
-  walk's files are written right after its batch, each atomically, ``report.json`` last, so a
-  crash leaves every walk either complete or to be redone. Walks that fail with a user error
-  (no stance, a bad file: :class:`~pdr.errors.PdrError`) get a row with status ``error`` and
-  are tried again on the next run; other exceptions stop the run.
+* Outputs: a walk's ``trajectory.csv``, ``report.json`` and ``row.json`` are one unit
+  (:func:`pdr.data.atomic.write_unit`): written right after its batch, each atomically and
+  fsynced, then ``manifest.json`` (their sizes and sha256) last. Old outputs are never removed
+  first: each file is replaced by its complete new version, so an interrupted run (also with
+  ``resume=False``) keeps every walk's old or new files, and a walk caught between two renames
+  has files that do not match its manifest. Temporary files a killed run left are removed with
+  a warning. ``summary.csv`` is rewritten as batches finish (at most every
+  ``_SUMMARY_EVERY_S`` seconds, and at the end; a sharded run writes it at the end).
+* Resume: a walk whose files match its manifest and whose status is ``converged``,
+  ``max_iterations`` or ``failed`` is not redone (so resume ends: a walk that does not converge
+  is not retried forever); ``retry_unconverged`` redoes the ``max_iterations`` and ``failed``
+  ones. A walk whose files do not match its manifest is redone, with a warning. Walks that
+  fail with a user error (no stance, a bad file: :class:`~pdr.errors.PdrError`) get a row with
+  status ``error`` and are tried again on the next run; other exceptions stop the run.
+* Inputs are never overwritten: before any work the outputs are checked against the walks'
+  files (:func:`check_outputs`), and ``OUT`` must be a folder that can be written.
 * Progress (stderr): walks done / total, elapsed time, and the time left estimated from the
   mean time per sample so far.
 
@@ -56,7 +66,7 @@ import os
 import sys
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import timedelta
 from pathlib import Path
@@ -68,7 +78,16 @@ import torch
 
 from pdr.config import to_dict
 from pdr.data.array import read_array
-from pdr.data.atomic import atomic_path, write_text_atomic
+from pdr.data.atomic import (
+    MANIFEST,
+    atomic_path,
+    check_output_dir,
+    check_unit,
+    refuse_overwriting,
+    remove_leftovers,
+    write_text_atomic,
+    write_unit,
+)
 from pdr.data.io import IMU_FILES, read_walk
 from pdr.data.results import read_stance, write_trajectory
 from pdr.data.walk import Walk
@@ -80,8 +99,14 @@ from pdr.smooth import api as smooth_api
 from pdr.smooth.api import SmoothResult
 from pdr.smooth.config import SmootherConfig
 
-FINISHED = ("converged", "max_iterations")
+# Statuses of walks that resume does not redo, and those of them that did not converge.
+FINISHED = ("converged", "max_iterations", "failed")
+UNCONVERGED = ("max_iterations", "failed")
 ROW_FILE = "row.json"
+# The files of a walk's output unit (besides manifest.json).
+UNIT_FILES = ("trajectory.csv", "report.json", ROW_FILE)
+# summary.csv is rewritten after a batch when this many seconds passed since it last was.
+_SUMMARY_EVERY_S = 30.0
 SUMMARY_FILE = "summary.csv"
 # Columns of summary.csv before the metrics; ``reason`` and ``out_dir`` follow them.
 SUMMARY_COLUMNS = (
@@ -120,6 +145,11 @@ class WalkJob:
 def is_walk_dir(path: Path) -> bool:
     """Tell whether ``path`` holds ``array.json`` and ``imu.csv`` or ``imu.parquet``."""
     return (path / "array.json").is_file() and any((path / f).is_file() for f in IMU_FILES.values())
+
+
+def walk_files(path: str | Path) -> list[Path]:
+    """The files of the walk format in a walk directory: the tables, array.json, meta.json."""
+    return [Path(path) / name for name in (*IMU_FILES.values(), "array.json", "meta.json")]
 
 
 def find_walks(walks: str | Path | Sequence[str | Path]) -> list[Path]:
@@ -246,15 +276,64 @@ def _read_json(path: Path) -> dict | None:
         return None
 
 
+def finished_status(job: WalkJob) -> str | None:
+    """The status of a walk that resume does not redo (:data:`FINISHED`), or None.
+
+    Its files must match its manifest. Outputs that do not (an interrupted write, or outputs of
+    a pdr older than the manifest) get a warning naming the walk.
+    """
+    row = _read_json(job.out / ROW_FILE)
+    if row is None or row.get("status") == "error":
+        return None
+    problem = check_unit(job.out, UNIT_FILES)
+    if problem is not None:
+        warnings.warn(f"{job.out}: incomplete outputs ({problem}): {job.name} is smoothed again",
+                      stacklevel=2)  # fmt: skip
+        return None
+    report = _read_json(job.out / "report.json") or {}
+    status = report.get("status")
+    return status if status in FINISHED and row.get("status") == status else None
+
+
 def is_finished(job: WalkJob) -> bool:
     """Tell whether the walk's outputs are complete and its status is a finished one."""
-    report = _read_json(job.out / "report.json")
-    return (
-        report is not None
-        and report.get("status") in FINISHED
-        and (job.out / "trajectory.csv").is_file()
-        and (job.out / ROW_FILE).is_file()
-    )
+    return finished_status(job) is not None
+
+
+def walks_to_do(
+    jobs: Sequence[WalkJob], resume: bool, retry_unconverged: bool = False
+) -> tuple[list[WalkJob], dict[str, int]]:
+    """The walks to smooth, and the statuses of those skipped as finished (status: count).
+
+    Args:
+        jobs: the walks.
+        resume: skip the finished walks (:func:`finished_status`); False: redo all.
+        retry_unconverged: redo the finished walks whose status is in :data:`UNCONVERGED`.
+    """
+    todo, skipped = [], {}
+    for job in jobs:
+        status = finished_status(job) if resume else None
+        if status is None or (retry_unconverged and status in UNCONVERGED):
+            todo.append(job)
+        else:
+            skipped[status] = skipped.get(status, 0) + 1
+    return todo, skipped
+
+
+def check_outputs(walks: str | Path | Sequence[str | Path], out_dir: str | Path) -> None:
+    """Refuse, before any work, an output folder that cannot be written or would hold inputs.
+
+    Raises:
+        PdrError: ``out_dir`` is a file, under a file, or not writable; an output file of a
+            walk (``OUT/<name>/...``, ``OUT/summary.csv``) is a file of a walk.
+    """
+    out_dir = Path(out_dir)
+    check_output_dir(out_dir)
+    paths = find_walks(walks)
+    outputs = [out_dir / SUMMARY_FILE] + [
+        out_dir / name / f for name in walk_names(paths) for f in (*UNIT_FILES, MANIFEST)
+    ]
+    refuse_overwriting(outputs, [f for p in paths for f in walk_files(p)])
 
 
 @dataclass(frozen=True)
@@ -312,6 +391,34 @@ def walk_stance(
     return StanceInput(p if soft else mask, described, float(mask.mean()))
 
 
+def smoother_report(
+    walk_path: Path, result: SmoothResult, stance: StanceInput, soft: bool, config: SmootherConfig
+) -> dict:
+    """The content of a walk's ``report.json``."""
+    return {
+        "walk": str(walk_path), "method": "smoother", "stance": stance.described,
+        "soft": soft, "stance_fraction": stance.fraction, "status": result.status.name.lower(),
+        "reason": result.reason, "iterations": result.iterations,
+        "cost_history": result.cost_history, "timings_s": result.timings,
+        "determined": result.determined, "robust": result.robust,
+        "dropped_sensors": result.dropped_sensors, "unobserved_gaps": result.unobserved_gaps,
+        "config": to_dict(config),
+    }  # fmt: skip
+
+
+def _json_writer(obj: dict):
+    return lambda path: write_text_atomic(path, json.dumps(obj, indent=1) + "\n")
+
+
+def write_result_unit(out: Path, trajectory, report: dict, row: dict | None = None) -> None:
+    """Write ``trajectory.csv``, ``report.json`` (and ``row.json``) as one unit (module doc)."""
+    writers = {"trajectory.csv": lambda path: write_trajectory(path, trajectory),
+               "report.json": _json_writer(report)}  # fmt: skip
+    if row is not None:
+        writers[ROW_FILE] = _json_writer(row)
+    write_unit(out, writers)
+
+
 def write_outputs(
     out: Path,
     walk_path: Path,
@@ -319,17 +426,11 @@ def write_outputs(
     stance: StanceInput,
     soft: bool,
     config: SmootherConfig,
+    row: dict | None = None,
 ) -> None:
-    """Write one walk's ``trajectory.csv``, then its ``report.json``, as ``pdr smooth`` does."""
-    write_trajectory(out / "trajectory.csv", result.trajectory)
-    report = {
-        "walk": str(walk_path), "method": "smoother", "stance": stance.described,
-        "soft": soft, "stance_fraction": stance.fraction, "status": result.status.name.lower(),
-        "reason": result.reason, "iterations": result.iterations,
-        "cost_history": result.cost_history, "timings_s": result.timings,
-        "determined": result.determined, "robust": result.robust, "config": to_dict(config),
-    }  # fmt: skip
-    write_text_atomic(out / "report.json", json.dumps(report, indent=1) + "\n")
+    """Write one walk's ``trajectory.csv`` and ``report.json`` (and ``row.json``) as one unit."""
+    report = smoother_report(walk_path, result, stance, soft, config)
+    write_result_unit(out, result.trajectory, report, row)
 
 
 def walk_metrics(walk: Walk, result: SmoothResult) -> dict[str, float]:
@@ -356,19 +457,14 @@ def walk_metrics(walk: Walk, result: SmoothResult) -> dict[str, float]:
     return out
 
 
-def _clear(job: WalkJob) -> None:
-    """Remove a walk's old outputs, ``report.json`` (the mark of a finished walk) first."""
-    for name in ("report.json", ROW_FILE, "trajectory.csv"):
-        (job.out / name).unlink(missing_ok=True)
-
-
 def _error_row(job: WalkJob, message: str) -> dict:
     return {"name": job.name, "samples": job.n_samples, "status": "error", "reason": message,
             "out_dir": str(job.out)}  # fmt: skip
 
 
-def _write_row(job: WalkJob, row: dict) -> None:
+def _write_row(job: WalkJob, row: dict) -> dict:
     write_text_atomic(job.out / ROW_FILE, json.dumps(row, indent=1) + "\n")
+    return row
 
 
 @dataclass
@@ -411,37 +507,39 @@ def _smooth_batch(
     soft: bool,
     device: torch.device | str | None,
     dtype: torch.dtype,
-) -> None:
+) -> dict[str, dict]:
     """Smooth one batch and write each walk's files; user errors become error rows.
 
     A :class:`PdrError` of the smoother makes every walk of the batch be tried alone, so that
     only the walks at fault fail.
+
+    Returns:
+        The summary row of each walk of the batch, by name.
     """
-    walks, stances, ok = [], [], []
+    walks, stances, ok, rows = [], [], [], {}
     for job in batch:
-        _clear(job)
         try:
             walk = read_walk(job.path)
             stance_input = walk_stance(walk, stance, soft, config.stance.learned_threshold)
         except PdrError as e:
-            _write_row(job, _error_row(job, str(e)))
+            rows[job.name] = _write_row(job, _error_row(job, str(e)))
             continue
         walks.append(walk)
         stances.append(stance_input)
         ok.append(job)
     if not ok:
-        return
+        return rows
     start = time.perf_counter()
     try:
         weights = [s.weights for s in stances]
         results = smooth_api.smooth(walks, weights, config, soft=soft, device=device, dtype=dtype)
     except PdrError as e:
         if len(ok) == 1:
-            _write_row(ok[0], _error_row(ok[0], str(e)))
-            return
+            rows[ok[0].name] = _write_row(ok[0], _error_row(ok[0], str(e)))
+            return rows
         for job in ok:
-            _smooth_batch([job], stance, config, soft, device, dtype)
-        return
+            rows.update(_smooth_batch([job], stance, config, soft, device, dtype))
+        return rows
     wall = time.perf_counter() - start
     for job, walk, stance_input, result in zip(ok, walks, stances, results, strict=True):
         row = {
@@ -456,8 +554,9 @@ def _smooth_batch(
             "reason": result.reason,
             "out_dir": str(job.out),
         }
-        _write_row(job, row)
-        write_outputs(job.out, job.path, result, stance_input, soft, config)
+        write_outputs(job.out, job.path, result, stance_input, soft, config, row)
+        rows[job.name] = row
+    return rows
 
 
 def smooth_jobs(
@@ -470,8 +569,10 @@ def smooth_jobs(
     device: torch.device | str | None = None,
     dtype: torch.dtype = torch.float64,
     resume: bool = True,
+    retry_unconverged: bool = False,
     progress: bool = True,
     label: str = "",
+    on_batch: Callable[[dict[str, dict]], None] | None = None,
 ) -> None:
     """Smooth walks batch by batch (see :func:`plan_batches`), writing each walk's outputs.
 
@@ -484,20 +585,61 @@ def smooth_jobs(
         device: see :func:`smooth_many`.
         dtype: see :func:`smooth_many`.
         resume: see :func:`smooth_many`.
+        retry_unconverged: see :func:`smooth_many`.
         progress: see :func:`smooth_many`.
         label: prefix of the progress lines (e.g. the rank).
+        on_batch: called with the rows of each batch once its walks' files are written.
     """
     cfg = config or SmootherConfig()
-    todo = [j for j in jobs if not (resume and is_finished(j))]
+    clean_leftovers([j.out for j in jobs])
+    todo, skipped = walks_to_do(jobs, resume, retry_unconverged)
     batches = plan_batches(todo, batch_size)
     bar = _Progress(len(jobs), sum(j.n_samples for j in todo), label, progress)
     bar.done = len(jobs) - len(todo)
     if progress:
         print(f"pdr: {label}{len(todo)} walks to smooth in {len(batches)} batch(es) "
-              f"({bar.done} already done)", file=sys.stderr, flush=True)  # fmt: skip
+              f"({_skipped_text(skipped)})", file=sys.stderr, flush=True)  # fmt: skip
     for batch in batches:
-        _smooth_batch(batch, stance, cfg, soft, device, dtype)
+        rows = _smooth_batch(batch, stance, cfg, soft, device, dtype)
+        if on_batch is not None:
+            on_batch(rows)
         bar.update(len(batch), sum(j.n_samples for j in batch))
+
+
+def _skipped_text(skipped: dict[str, int]) -> str:
+    """``3 already done: 2 converged, 1 max_iterations (...)`` for the progress line."""
+    done = sum(skipped.values())
+    if not done:
+        return "none already done"
+    text = f"{done} already done: " + ", ".join(f"{n} {s}" for s, n in sorted(skipped.items()))
+    if any(s in UNCONVERGED for s in skipped):
+        text += "; --retry-unconverged redoes those not converged"
+    return text
+
+
+def clean_leftovers(folders: Sequence[Path]) -> None:
+    """Remove the temporary files of a killed run from ``folders``, with a warning naming them."""
+    removed = [p for folder in folders for p in remove_leftovers(folder)]
+    if removed:
+        names = ", ".join(str(p) for p in removed[:5])
+        more = f" and {len(removed) - 5} more" if len(removed) > 5 else ""
+        warnings.warn(f"removed {len(removed)} temporary file(s) of an interrupted run: "
+                      f"{names}{more}", stacklevel=2)  # fmt: skip
+
+
+class _Summary:
+    """``summary.csv`` of every walk, rewritten as batches finish (every ``_SUMMARY_EVERY_S``)."""
+
+    def __init__(self, path: Path, jobs: Sequence[WalkJob]):
+        self.path = path
+        self.rows = {job.name: row for job, row in zip(jobs, read_rows(jobs), strict=True)}
+        self.written = time.perf_counter()
+
+    def update(self, rows: dict[str, dict]) -> None:
+        self.rows.update(rows)
+        if time.perf_counter() - self.written >= _SUMMARY_EVERY_S:
+            write_summary(self.path, list(self.rows.values()))
+            self.written = time.perf_counter()
 
 
 def read_rows(jobs: Sequence[WalkJob]) -> list[dict]:
@@ -581,17 +723,21 @@ def _sharded_worker(fabric, walks, out_dir: Path, options: dict) -> list[dict]:
     rank, world = fabric.global_rank, fabric.world_size
     if fabric.device.type == "cpu" and "OMP_NUM_THREADS" not in os.environ:
         torch.set_num_threads(max(1, (os.cpu_count() or 1) // fabric.local_world_size))
+    options = dict(options)
+    resume, retry = options.pop("resume"), options.pop("retry_unconverged")
     plan = None
     if rank == 0:
         jobs = discover(walks, out_dir)
-        todo = [j for j in jobs if not (options["resume"] and is_finished(j))]
+        clean_leftovers([out_dir])
+        todo, skipped = walks_to_do(jobs, resume, retry)
         plan = (jobs, shard(todo, world))
         if options["progress"]:
-            print(f"pdr: {len(jobs)} walks, {len(jobs) - len(todo)} already done, the others "
-                  f"dealt out to {world} processes", file=sys.stderr, flush=True)  # fmt: skip
+            print(f"pdr: {len(jobs)} walks ({_skipped_text(skipped)}), the others dealt out to "
+                  f"{world} processes", file=sys.stderr, flush=True)  # fmt: skip
     jobs, shards = fabric.broadcast(plan, src=0)
     label = f"rank {rank}/{world} ({fabric.device}): "
-    smooth_jobs(shards[rank], device=fabric.device, label=label, **options)
+    # the shard holds only walks to do: each rank smooths all of its share
+    smooth_jobs(shards[rank], device=fabric.device, label=label, resume=False, **options)
     fabric.barrier()
     if rank == 0:
         return _finish(out_dir, jobs, options["progress"])
@@ -612,6 +758,7 @@ def run_sharded(
     batch_size: int = 8,
     dtype: torch.dtype = torch.float64,
     resume: bool = True,
+    retry_unconverged: bool = False,
     progress: bool = True,
 ) -> list[dict]:
     """Smooth walks sharded over ``devices`` × ``num_nodes`` processes with Lightning Fabric.
@@ -635,15 +782,17 @@ def run_sharded(
         batch_size: see :func:`smooth_many`.
         dtype: see :func:`smooth_many`.
         resume: see :func:`smooth_many`.
+        retry_unconverged: see :func:`smooth_many`.
         progress: see :func:`smooth_many`.
 
     Returns:
         The summary rows, on every rank.
 
     Raises:
-        PdrError: Lightning is not installed.
+        PdrError: Lightning is not installed; see :func:`check_outputs`.
     """
     _check_stance(stance, soft)
+    check_outputs(walk_paths, out)
     if strategy not in ("ddp", "ddp_spawn"):
         raise PdrError(f"strategy must be 'ddp' or 'ddp_spawn', got {strategy!r}")
     Fabric, DDPStrategy = _import_fabric()
@@ -653,7 +802,8 @@ def run_sharded(
         strategy=DDPStrategy(start_method=start_method, timeout=_BARRIER_TIMEOUT),
     )  # fmt: skip
     options = dict(stance=stance, config=config, soft=soft, batch_size=batch_size, dtype=dtype,
-                   resume=resume, progress=progress)  # fmt: skip
+                   resume=resume, retry_unconverged=retry_unconverged,
+                   progress=progress)  # fmt: skip
     return fabric.launch(_sharded_worker, walk_paths, Path(out), options)
 
 
@@ -671,6 +821,7 @@ def smooth_many(
     num_nodes: int = 1,
     accelerator: Literal["auto", "cpu", "cuda", "gpu"] = "auto",
     resume: bool = True,
+    retry_unconverged: bool = False,
     progress: bool = True,
 ) -> list[dict]:
     """Smooth many walks and write their outputs and ``OUT/summary.csv`` (module docstring).
@@ -690,7 +841,9 @@ def smooth_many(
             with Lightning Fabric (:func:`run_sharded`) and ``device`` is ignored.
         num_nodes: nodes.
         accelerator: of a sharded run.
-        resume: skip walks whose outputs are complete and finished.
+        resume: skip walks whose outputs are complete and finished (:data:`FINISHED`).
+        retry_unconverged: with ``resume``, redo the finished walks that did not converge
+            (:data:`UNCONVERGED`: ``max_iterations``, ``failed``).
         progress: progress lines on stderr, and the summary table on stdout.
 
     Returns:
@@ -702,7 +855,10 @@ def smooth_many(
         ``reason``, ``out_dir``.
 
     Raises:
-        PdrError: no walk found, an unknown stance source, Lightning missing for a sharded run.
+        PdrError: no walk found, an unknown stance source, Lightning missing for a sharded run,
+            an output folder that cannot be written or would overwrite a walk's file
+            (:func:`check_outputs`), a write that fails
+            (:class:`~pdr.data.atomic.WriteError`).
     """
     if devices < 1 or num_nodes < 1:
         raise PdrError(f"devices and num_nodes must be >= 1, got {devices} and {num_nodes}")
@@ -710,11 +866,16 @@ def smooth_many(
         return run_sharded(
             walk_paths_or_dir, out_dir, devices=devices, num_nodes=num_nodes,
             accelerator=accelerator, stance=stance, config=config, soft=soft,
-            batch_size=batch_size, dtype=dtype, resume=resume, progress=progress,
+            batch_size=batch_size, dtype=dtype, resume=resume,
+            retry_unconverged=retry_unconverged, progress=progress,
         )  # fmt: skip
     _check_stance(stance, soft)
+    check_outputs(walk_paths_or_dir, out_dir)
     out_dir = Path(out_dir)
     jobs = discover(walk_paths_or_dir, out_dir)
+    clean_leftovers([out_dir])
+    summary = _Summary(out_dir / SUMMARY_FILE, jobs)
     smooth_jobs(jobs, stance=stance, config=config, soft=soft, batch_size=batch_size,
-                device=device, dtype=dtype, resume=resume, progress=progress)  # fmt: skip
+                device=device, dtype=dtype, resume=resume, retry_unconverged=retry_unconverged,
+                progress=progress, on_batch=summary.update)  # fmt: skip
     return _finish(out_dir, jobs, progress)

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 
+from pdr.data.atomic import check_output_dir, refuse_overwriting
 from pdr.data.io import write_walk
 from pdr.data.pyshoe import read_pyshoe_mat
+from pdr.scaleout import walk_files
 
 HELP = "convert a public dataset's recording into a walk directory (pyshoe .mat)"
 READERS = {"pyshoe": read_pyshoe_mat}
@@ -34,6 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Read the recording and write it as a walk."""
+    check_output_dir(args.out)
+    refuse_overwriting(walk_files(args.out), [args.file])
     walk = READERS[args.source](args.file)
     write_walk(walk, args.out, fmt=args.format)
     print(

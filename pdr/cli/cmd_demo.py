@@ -13,6 +13,7 @@ import json
 import shlex
 from pathlib import Path
 
+from pdr.data.atomic import check_output_dir
 from pdr.errors import PdrError
 
 HELP = "simulate the paper's trial and run every stage on it (detect, smooth, evaluate, plot)"
@@ -39,14 +40,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-iter", type=int, metavar="N", help="most smoother iterations")
 
 
-def _step(argv: list[str]) -> None:
-    """Run one ``pdr`` subcommand, printing it first; a failing stage stops the demo."""
+def _step(argv: list[str]) -> int:
+    """Run one ``pdr`` subcommand, printing it first; a failing stage stops the demo.
+
+    Returns:
+        The stage's exit status: 0, or 3 (results written, a walk did not converge).
+    """
     from pdr.cli.main import main
 
     print(f"\n$ pdr {shlex.join(argv)}", flush=True)
     status = main(argv)
-    if status:
+    if status not in (0, 3):
         raise PdrError(f"demo stage `pdr {argv[0]}` failed with status {status}")
+    return status
 
 
 def _fmt(value, scale: float) -> str:
@@ -62,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
     if args.laps < 1:
         raise PdrError(f"--laps must be >= 1, got {args.laps}")
     out = Path(args.out)
+    check_output_dir(out)
     walk, stance = str(out / "walk"), str(out / "stance.csv")
     smoothed, ekf = str(out / "smoother"), str(out / "ekf")
     _step(["simulate", "--preset", "rectangle", "--laps", str(args.laps), "--seed",
@@ -70,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     smooth = ["smooth", walk, "--stance", stance, "--out", smoothed]
     if args.max_iter is not None:
         smooth += ["--max-iter", str(args.max_iter)]
-    _step(smooth)
+    status = _step(smooth)
     _step(["smooth", walk, "--stance", stance, "--method", "ekf", "--out", ekf])
     for d in (smoothed, ekf):
         _step(["evaluate", walk, d])
@@ -82,4 +89,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"{label + ' (' + unit + ')':38s} {row[0]:>34s} {row[1]:>34s}")
     print(f"\npdr demo wrote {out.resolve()}: walk/, stance.csv, smoother/ (trajectory.csv, "
           "report.json, metrics.json, *.png), ekf/")  # fmt: skip
-    return 0
+    if status:
+        print("pdr demo: the smoother did not converge (exit status 3): see "
+              f"{Path(smoothed) / 'report.json'}")  # fmt: skip
+    return status

@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import argparse
 import warnings
+from pathlib import Path
 
 from pdr.data import read_walk, write_stance
+from pdr.data.atomic import check_output_file, refuse_overwriting
 from pdr.detect.classical import WINDOW_MODES
 from pdr.detect.postprocess import chain, close_gaps, min_stance
 from pdr.detect.registry import DETECTORS, detect_stance
 from pdr.detect.scores import score_stance
 from pdr.errors import PdrError
+from pdr.scaleout import walk_files
 
 HELP = "detect the stance (zero-velocity) phases of a walk and write stance.csv"
 
@@ -60,6 +63,9 @@ def run(args: argparse.Namespace) -> int:
         steps.append(close_gaps(args.close_gaps))
     if args.min_stance is not None:
         steps.append(min_stance(args.min_stance))
+    check_output_file(args.out)
+    inputs = walk_files(args.walk) + [p for p in [Path(args.detector)] if p.is_file()]
+    refuse_overwriting([args.out], inputs)
     walk = read_walk(args.walk)
     result = detect_stance(
         walk,

@@ -9,12 +9,19 @@ from pathlib import Path
 import numpy as np
 
 from pdr.data import read_trajectory, read_walk
-from pdr.data.atomic import write_text_atomic
+from pdr.data.atomic import (
+    MANIFEST,
+    check_output_dir,
+    check_unit,
+    refuse_overwriting,
+    write_text_atomic,
+)
 from pdr.data.results import T_TOL
 from pdr.data.trajectory import Trajectory
 from pdr.data.walk import Walk
 from pdr.errors import PdrError
 from pdr.metrics import ALIGNMENTS, evaluate
+from pdr.scaleout import walk_files
 
 HELP = "compare DIR/trajectory.csv with the walk's reference: print metrics, write metrics.json"
 
@@ -43,6 +50,19 @@ def add_align_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def check_outputs(walk_dir: str, out_dir: str, names: tuple[str, ...]) -> None:
+    """Refuse bad outputs ``out_dir/<names>`` or a broken estimate, before any work.
+
+    Refused: outputs that cannot be written or that are inputs, and an estimate whose files do
+    not match their ``manifest.json`` (an interrupted ``pdr smooth``).
+    """
+    out = Path(out_dir)
+    check_output_dir(out)
+    refuse_overwriting([out / n for n in names], [*walk_files(walk_dir), out / "trajectory.csv"])
+    if (out / MANIFEST).exists() and (problem := check_unit(out, ("trajectory.csv",))):
+        raise PdrError(f"{out}: {problem}: outputs of an interrupted pdr smooth? Run it again")
+
+
 def load_estimate(walk_dir: str, out_dir: str) -> tuple[Walk, Trajectory]:
     """The walk and ``out_dir/trajectory.csv``, checked to have the same samples."""
     walk = read_walk(walk_dir)
@@ -69,6 +89,7 @@ def run(args: argparse.Namespace) -> int:
     """Evaluate, print one ``key: value`` line per metric, write ``DIR/metrics.json``."""
     if not args.max_time_offset >= 0:
         raise PdrError(f"--max-time-offset must be >= 0 s, got {args.max_time_offset}")
+    check_outputs(args.walk, args.dir, ("metrics.json",))
     walk, traj = load_estimate(args.walk, args.dir)
     try:
         metrics = evaluate(walk, traj, args.align, args.max_time_offset)

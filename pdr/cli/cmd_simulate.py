@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 
 from pdr.data.array import load_array
+from pdr.data.atomic import check_output_dir, refuse_overwriting
 from pdr.data.io import write_walk
 from pdr.errors import PdrError
+from pdr.scaleout import walk_files
 from pdr.sim.gait import SPEEDS
 from pdr.sim.paths import PATHS
 from pdr.sim.presets import default_biases, simulate_preset
@@ -72,6 +75,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Simulate the walk, write it to ``--out`` and print a one-line summary."""
+    check_output_dir(args.out)
+    refuse_overwriting(walk_files(args.out), [p for p in [Path(args.array)] if p.is_file()])
     try:
         sensors = SensorConfig(jitter=args.jitter, drop=args.drop)
         if args.laps is not None and args.laps < 1:

@@ -1,27 +1,37 @@
 """``pdr smooth``: estimate walks' trajectories and sensor biases with the MAP smoother.
 
-One walk: ``DIR/trajectory.csv`` + ``DIR/report.json``. A folder of walks or several walks:
-batched, resumable, optionally sharded over processes/GPUs/nodes (:mod:`pdr.scaleout`), one
-sub-folder per walk plus ``DIR/summary.csv``.
+One walk: ``DIR/trajectory.csv`` + ``DIR/report.json`` (one unit with ``DIR/manifest.json``,
+:func:`pdr.data.atomic.write_unit`). A folder of walks or several walks: batched, resumable,
+optionally sharded over processes/GPUs/nodes (:mod:`pdr.scaleout`), one sub-folder per walk
+plus ``DIR/summary.csv``. Exit status 3 where a walk did not converge (``docs/cli.md``).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from pathlib import Path
 
 import torch
 
 from pdr.config import load_config
-from pdr.data import read_walk, write_trajectory
-from pdr.data.atomic import write_text_atomic
+from pdr.data import read_walk
+from pdr.data.atomic import MANIFEST, check_output_dir, refuse_overwriting
 from pdr.detect.registry import DETECTORS
 from pdr.errors import PdrError
 from pdr.resources import config_path
-from pdr.scaleout import FINISHED, is_walk_dir, smooth_many, walk_stance, write_outputs
+from pdr.scaleout import (
+    FINISHED,
+    SUMMARY_FILE,
+    clean_leftovers,
+    is_walk_dir,
+    smooth_many,
+    walk_files,
+    walk_stance,
+    write_outputs,
+    write_result_unit,
+)
 from pdr.smooth.api import smooth
 from pdr.smooth.config import SmootherConfig
 from pdr.smooth.solver import IterationInfo
@@ -57,7 +67,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="processes (GPUs) per node, sharded with Lightning Fabric")  # fmt: skip
     many.add_argument("--num-nodes", type=int, default=1, metavar="N", help="nodes (default 1)")
     many.add_argument("--no-resume", dest="resume", action="store_false",
-                      help="redo walks whose outputs are already complete")  # fmt: skip
+                      help="redo walks whose outputs are already complete (old outputs stay "
+                      "until each walk's new ones are written)")  # fmt: skip
+    many.add_argument("--retry-unconverged", action="store_true",
+                      help="redo the finished walks that did not converge (max_iterations, "
+                      "failed)")  # fmt: skip
 
 
 def _progress(info: IterationInfo) -> None:
@@ -90,8 +104,38 @@ def _run_many(args: argparse.Namespace, cfg: SmootherConfig) -> int:
         args.walk, args.out, stance=args.stance, config=cfg, soft=args.soft,
         batch_size=args.batch_size, device=args.device, devices=args.devices,
         num_nodes=args.num_nodes, accelerator=args.device, resume=args.resume,
+        retry_unconverged=args.retry_unconverged,
     )  # fmt: skip
-    return 0 if all(r["status"] in FINISHED for r in rows) else 1
+    return exit_status(rows, Path(args.out) / SUMMARY_FILE)
+
+
+def exit_status(rows: list[dict], where: Path) -> int:
+    """The exit status of a many-walk run (``docs/cli.md``), printing the walks at fault.
+
+    0: every walk converged; 3: some walks smoothed, but a walk did not converge or is in
+    error; 2: no walk could be smoothed at all.
+    """
+    bad = [r for r in rows if r["status"] != "converged"]
+    if not bad:
+        return 0
+    named = ", ".join(f"{r['name']} ({r['status']})" for r in bad[:20])
+    more = f" and {len(bad) - 20} more" if len(bad) > 20 else ""
+    if not any(r["status"] in FINISHED for r in rows):
+        print(f"pdr: error: no walk could be smoothed: {named}{more}; see {where}",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    print(f"pdr: {len(bad)} of {len(rows)} walk(s) did not converge: {named}{more}; see {where}",
+          file=sys.stderr)  # fmt: skip
+    return 3
+
+
+def _inputs(args: argparse.Namespace) -> list[Path]:
+    """The files a single-walk ``pdr smooth`` reads."""
+    files = walk_files(args.walk[0])
+    for path in (args.stance, args.config):
+        if path is not None and Path(path).is_file():
+            files.append(Path(path))
+    return files
 
 
 def run(args: argparse.Namespace) -> int:
@@ -103,17 +147,21 @@ def run(args: argparse.Namespace) -> int:
     if not one or args.devices > 1 or args.num_nodes > 1:
         return _run_many(args, cfg)
     walk_path = Path(args.walk[0])
+    out = Path(args.out)
+    check_output_dir(out)
+    outputs = [out / name for name in ("trajectory.csv", "report.json", MANIFEST)]
+    refuse_overwriting(outputs, _inputs(args))
+    clean_leftovers([out])
     walk = read_walk(walk_path)
     stance = walk_stance(walk, args.stance, args.soft, cfg.stance.learned_threshold)
-    out = Path(args.out)
     if args.method == "ekf":
         from pdr.ekf import ekf_trajectory
 
         traj = ekf_trajectory(walk, stance.weights > 0.5, gravity=walk.gravity(cfg.gravity))
-        write_trajectory(out / "trajectory.csv", traj)
         report = {"walk": str(walk_path), "method": "ekf", "stance": stance.described,
                   "stance_fraction": stance.fraction, "status": "filtered"}  # fmt: skip
-        write_text_atomic(out / "report.json", json.dumps(report, indent=1) + "\n")
+        write_result_unit(out, traj, report)
+        status = 0
     else:
         (res,) = smooth([walk], [stance.weights], cfg, soft=args.soft, device=args.device,
                         callback=_progress)  # fmt: skip
@@ -123,8 +171,10 @@ def run(args: argparse.Namespace) -> int:
                 print(f"pdr smooth: the robust loss overruled {c['overruled']} of {c['rows']} "
                       f"{name} rows (weight < 0.1; {c['down_weighted']} below 0.5): see "
                       "report.json \"robust\"", file=sys.stderr)  # fmt: skip
-        if res.status.name == "FAILED":
-            print(f"pdr: warning: the smoother failed on {walk.name}: {res.reason}",
+        status = 0 if res.status.name == "CONVERGED" else 3
+        if status:
+            print(f"pdr: 1 of 1 walk(s) did not converge: {walk.name} "
+                  f"({res.status.name.lower()}: {res.reason}); see {out / 'report.json'}",
                   file=sys.stderr)  # fmt: skip
     print(f"wrote {out / 'trajectory.csv'} and {out / 'report.json'}", file=sys.stderr)
-    return 0
+    return status

@@ -1,8 +1,11 @@
 """Entry point of the ``pdr`` command.
 
 Every module ``pdr/cli/cmd_<name>.py`` is a subcommand: it defines ``HELP`` (one line),
-``add_arguments(parser)`` and ``run(args) -> int``. Errors of the user's input
-(:class:`pdr.errors.PdrError`) print as ``pdr: error: ...`` and exit with status 2.
+``add_arguments(parser)`` and ``run(args) -> int``. Exit statuses (``docs/cli.md``): 0 done,
+every walk converged; 2 bad input or usage (:class:`pdr.errors.PdrError`, which includes an
+output that cannot be written, and an ``OSError`` naming a file), printed as
+``pdr: error: ...``; 3 results written but a walk did not converge (the subcommand returns
+it); 1 anything else, with the traceback.
 """
 
 from __future__ import annotations
@@ -22,15 +25,23 @@ def _subcommand_names() -> list[str]:
     return sorted(n[4:] for n in names if n.startswith("cmd_"))
 
 
+EPILOG = (
+    "exit status: 0 done (every walk converged), 2 bad input or usage (nothing computed), "
+    "3 results written but a walk did not converge, 1 internal error; see docs/cli.md"
+)
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The argument parser with every subcommand, or with just ``only`` (a faster start)."""
     parser = argparse.ArgumentParser(
-        prog="pdr", description="Pedestrian dead reckoning for foot-mounted IMU arrays."
+        prog="pdr",
+        description="Pedestrian dead reckoning for foot-mounted IMU arrays.",
+        epilog=EPILOG,
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in [only] if only else _subcommand_names():
         mod = importlib.import_module(f"pdr.cli.cmd_{name}")
-        p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
+        p = sub.add_parser(name, help=mod.HELP, description=mod.HELP, epilog=EPILOG)
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
     return parser
@@ -52,6 +63,11 @@ def main(argv: list[str] | None = None) -> int:
             return int(args._run(args) or 0)
         except PdrError as e:
             print(f"pdr: error: {e}", file=sys.stderr)
+            return 2
+        except OSError as e:
+            if e.filename is None:
+                raise
+            print(f"pdr: error: {e.filename}: {e.strerror or e}", file=sys.stderr)
             return 2
 
 

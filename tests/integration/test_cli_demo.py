@@ -11,8 +11,11 @@ pytestmark = pytest.mark.filterwarnings("ignore::pdr.data.WalkFormatWarning")
 
 def test_demo_runs_every_stage(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--laps", "1", "--max-iter", "2"]) == 0
+    status = main(["demo", "--out", str(out), "--laps", "1", "--max-iter", "2"])
     printed = capsys.readouterr().out
+    converged = json.loads((out / "smoother" / "report.json").read_text())["status"] == "converged"
+    assert status == (0 if converged else 3)  # two iterations: results, maybe not converged
+    assert converged or "the smoother did not converge (exit status 3)" in printed
     for stage in ("simulate", "detect", "smooth", "evaluate", "plot"):
         assert f"$ pdr {stage}" in printed
     assert f"pdr demo wrote {out.resolve()}" in printed

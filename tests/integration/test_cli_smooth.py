@@ -1,6 +1,12 @@
+import dataclasses
+import errno
 import json
+import os
+import warnings
+from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from pdr.cli.main import main
@@ -90,3 +96,106 @@ def test_smooth_soft_needs_probabilities(walk_dir, tmp_path, capsys):
     _, path = walk_dir
     assert main(["smooth", str(path), "--soft", "--out", str(tmp_path / "s")]) == 2
     assert "soft stance needs probabilities" in capsys.readouterr().err
+
+
+def test_help_points_to_the_exit_status_table(capsys):
+    for argv in (["--help"], ["smooth", "--help"]):
+        with pytest.raises(SystemExit) as info:
+            main(argv)
+        assert info.value.code == 0
+        out = " ".join(capsys.readouterr().out.split())
+        assert "3 results written but a walk did not converge" in out and "docs/cli.md" in out
+
+
+def test_a_walk_that_does_not_converge_exits_3(walk_dir, tmp_path, capsys):
+    walk, path = walk_dir
+    out = tmp_path / "out"
+    assert main(["smooth", str(path), "--max-iter", "1", "--out", str(out)]) == 3
+    err = capsys.readouterr().err
+    assert f"1 of 1 walk(s) did not converge: {walk.name} (max_iterations" in err
+    assert json.loads((out / "report.json").read_text())["status"] == "max_iterations"
+    assert len(read_trajectory(out / "trajectory.csv").t) == walk.n_samples  # results written
+
+
+def test_smooth_refuses_to_overwrite_its_input(walk_dir, tmp_path, capsys):
+    walk, path = walk_dir
+    out = tmp_path / "out"
+    write_stance(out / "trajectory.csv", walk.t, walk.stance)
+    before = (out / "trajectory.csv").read_bytes()
+    argv = ["smooth", str(path), "--stance", str(out / "trajectory.csv"), "--out", str(out)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "trajectory.csv is an input of this command" in err and "iter" not in err
+    assert (out / "trajectory.csv").read_bytes() == before
+
+
+def test_an_unwritable_out_is_refused_before_computing(walk_dir, tmp_path, capsys):
+    _, path = walk_dir
+    (tmp_path / "file").write_text("")
+    for out in (tmp_path / "file", tmp_path / "file" / "out"):
+        assert main(["smooth", str(path), "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert "is a file, not a folder" in err and "iter" not in err
+
+
+def test_a_full_disk_is_exit_2_and_keeps_the_old_outputs(walk_dir, tmp_path, capsys, monkeypatch):
+    _, path = walk_dir
+    out = tmp_path / "out"
+    argv = ["smooth", str(path), "--method", "ekf", "--out", str(out)]
+    assert main(argv) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+
+    def full(self, path, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(pd.DataFrame, "to_csv", full)
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"pdr: error: cannot write {out / 'trajectory.csv'}: No space left on device" in err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_outputs_interrupted_between_renames_are_not_evaluated(walk_dir, tmp_path, capsys,
+                                                               monkeypatch):  # fmt: skip
+    _, path = walk_dir
+    out = tmp_path / "out"
+    assert main(["smooth", str(path), "--method", "ekf", "--out", str(out)]) == 0
+    assert main(["evaluate", str(path), str(out)]) == 0
+    stance = tmp_path / "stance.csv"
+    write_stance(stance, walk_dir[0].t, np.roll(walk_dir[0].stance, 3))  # another estimate
+    real = os.replace
+
+    def replace(src, dst):  # trajectory.csv is renamed into place, then the run dies
+        if Path(dst).name != "trajectory.csv":
+            raise OSError(errno.EIO, "killed")
+        real(src, dst)
+
+    monkeypatch.setattr(os, "replace", replace)
+    argv = ["smooth", str(path), "--method", "ekf", "--stance", str(stance), "--out", str(out)]
+    assert main(argv) == 2
+    monkeypatch.undo()
+    capsys.readouterr()
+    assert main(["evaluate", str(path), str(out)]) == 2
+    assert "trajectory.csv differs from manifest.json" in capsys.readouterr().err
+
+
+def test_dead_sensor_is_dropped_and_reported(walk_dir, tmp_path, capsys):
+    walk, _ = walk_dir
+    dead = walk.gyr.copy(), walk.acc.copy()
+    dead[0][:, 1] = 0.0  # sensor 1 reads zeros throughout: dead while the others move
+    dead[1][:, 1] = 0.0
+    path = tmp_path / "dead"
+    write_walk(dataclasses.replace(walk, gyr=dead[0], acc=dead[1]), path)
+    out = tmp_path / "out"
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        code = main(["smooth", str(path), "--max-iter", "15", "--out", str(out)])
+    assert code in (0, 3)
+    assert "sensor 1 is dead and dropped" in capsys.readouterr().err
+    report = json.loads((out / "report.json").read_text())
+    assert report["dropped_sensors"] == [1]
+    assert not any(k.startswith(("bg1", "ba1")) for k in report["determined"]["ratio"])
+    traj = read_trajectory(out / "trajectory.csv")
+    assert np.isnan(traj.b_g[:, 1]).all() and np.isnan(traj.b_a[:, 1]).all()
+    assert np.isfinite(traj.b_g[:, [0, 2, 3]]).all() and np.isfinite(traj.p_l).all()

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import errno
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -54,12 +56,18 @@ def walk_dir(tmp_path, walks):
 
 
 class FakeSmoother:
-    """Stands in for :func:`pdr.smooth.api.smooth`: records each call, returns zero motion."""
+    """Stands in for :func:`pdr.smooth.api.smooth`: records each call, returns zero motion.
 
-    def __init__(self, fail_on_call: int | None = None, bad: str | None = None):
+    ``status`` maps walk names to the status they end with (default converged); ``cost`` is
+    every walk's final cost (and sets its position, so that outputs of two costs differ).
+    """
+
+    def __init__(self, fail_on_call: int | None = None, bad: str | None = None,
+                 status: dict[str, Status] | None = None, cost: float = 2.5):  # fmt: skip
         self.calls: list[list[str]] = []
         self.stances: list[list[np.ndarray]] = []
         self.fail_on_call, self.bad = fail_on_call, bad
+        self.status, self.cost = status or {}, cost
 
     def __call__(self, walks, stances=None, config=None, *, soft=False, device=None,
                  dtype=torch.float64, callback=None):  # fmt: skip
@@ -71,13 +79,14 @@ class FakeSmoother:
             raise PdrError(f"{self.bad}: simulated smoother error")
         return [self._result(w, s) for w, s in zip(walks, stances, strict=True)]
 
-    @staticmethod
-    def _result(w: Walk, stance) -> SmoothResult:
+    def _result(self, w: Walk, stance) -> SmoothResult:
         n = w.n_samples
         q = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
-        traj = Trajectory(t=w.t, p_l=np.zeros((n, 3)), q_lb=q, v_l=np.zeros((n, 3)),
+        p = np.full((n, 3), self.cost - 2.5)  # zero motion; another place for another cost
+        traj = Trajectory(t=w.t, p_l=p, q_lb=q, v_l=np.zeros((n, 3)),
                           stance=np.asarray(stance) > 0.5)  # fmt: skip
-        return SmoothResult(traj, Status.CONVERGED, "ftol", 3, [10.0, 2.5], {"total": 0.1}, {}, {})
+        status = self.status.get(w.name, Status.CONVERGED)
+        return SmoothResult(traj, status, "ftol", 3, [10.0, self.cost], {"total": 0.1}, {}, {})
 
 
 @pytest.fixture
@@ -288,3 +297,117 @@ def test_several_devices_without_lightning(walk_dir, tmp_path, monkeypatch):
         monkeypatch.setitem(sys.modules, mod, None)
     with pytest.raises(PdrError, match=r"install pdr\[train\]"):
         so.smooth_many(walk_dir, tmp_path / "out", devices=2, progress=False)
+
+
+def _files(out: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+
+
+def test_unconverged_walks_are_finished_and_retried_on_request(walk_dir, tmp_path, fake, capsys):
+    out = tmp_path / "out"
+    f = fake(status={"w1": Status.MAX_ITERATIONS, "w2": Status.FAILED})
+    rows = so.smooth_many(walk_dir, out, batch_size=4)
+    assert [r["status"] for r in rows] == ["converged", "max_iterations", "failed", "converged"]
+    f = fake()
+    capsys.readouterr()
+    rows = so.smooth_many(walk_dir, out, batch_size=4)
+    assert f.calls == []  # resume ends: walks that did not converge are not redone
+    err = capsys.readouterr().err
+    assert "4 already done: 2 converged, 1 failed, 1 max_iterations" in err
+    assert "--retry-unconverged" in err
+    assert [r["status"] for r in rows] == ["converged", "max_iterations", "failed", "converged"]
+    rows = so.smooth_many(walk_dir, out, batch_size=4, retry_unconverged=True, progress=False)
+    assert f.calls == [["w1", "w2"]]
+    assert [r["status"] for r in rows] == ["converged"] * 4
+    assert list(pd.read_csv(out / "summary.csv")["status"]) == ["converged"] * 4
+
+
+def test_no_resume_keeps_old_outputs_until_each_is_replaced(walk_dir, tmp_path, fake, monkeypatch):
+    out = tmp_path / "out"
+    fake(cost=2.5)
+    so.smooth_many(walk_dir, out, batch_size=2, progress=False)
+    before = _files(out)
+    monkeypatch.setattr(so, "_SUMMARY_EVERY_S", 0.0)
+    fake(fail_on_call=2, cost=1.5)
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        so.smooth_many(walk_dir, out, batch_size=2, progress=False, resume=False)
+    after = _files(out)
+    assert set(after) == set(before)  # nothing removed
+    for name in ("w2", "w3"):  # the crashed batch: its old outputs, whole and complete
+        assert {k: v for k, v in after.items() if k.startswith(name)} == {
+            k: v for k, v in before.items() if k.startswith(name)
+        }
+    jobs = so.discover(walk_dir, out)
+    assert all(so.is_finished(j) for j in jobs)
+    # the summary shows what is on disk: the new rows of the first batch, the old of the rest
+    assert list(pd.read_csv(out / "summary.csv")["final_cost"]) == [1.5, 1.5, 2.5, 2.5]
+
+
+@pytest.mark.parametrize("fail_at", [0, 1, 2, 3])
+def test_a_walk_interrupted_while_written_is_redone(walk_dir, tmp_path, fake, monkeypatch, fail_at):
+    out = tmp_path / "out"
+    fake(cost=2.5)
+    so.smooth_many(walk_dir / "w0", out, progress=False)
+    real, calls = os.replace, []
+
+    def replace(src, dst):  # trajectory.csv, report.json, row.json, manifest.json
+        calls.append(Path(dst).name)
+        if len(calls) > fail_at:
+            raise OSError(errno.EIO, "simulated crash")
+        real(src, dst)
+
+    monkeypatch.setattr(os, "replace", replace)
+    fake(cost=1.5)
+    with pytest.raises(PdrError, match=r"cannot write .*w0.*simulated crash"):
+        so.smooth_many(walk_dir / "w0", out, progress=False, resume=False)
+    monkeypatch.undo()
+    [job] = so.discover(walk_dir / "w0", out)
+    # before its first file is replaced, the old unit is complete; after, it is redone
+    complete = fail_at == 0
+    assert so.is_finished(job) == complete
+    f = fake(cost=1.5)
+    rows = so.smooth_many(walk_dir / "w0", out, progress=False)
+    assert f.calls == ([] if complete else [["w0"]])
+    assert rows[0]["final_cost"] == (2.5 if complete else 1.5)
+    assert so.is_finished(job)
+
+
+def test_leftovers_of_a_killed_run_are_removed_and_named(walk_dir, tmp_path, fake):
+    out = tmp_path / "out"
+    fake()
+    so.smooth_many(walk_dir / "w0", out, progress=False)
+    leftover = out / "w0" / ".trajectory.csv.pdr-k1ll3d_x.tmp"
+    leftover.write_text("t,px\n0.0,")
+    with pytest.warns(UserWarning, match=r"removed 1 temporary file.*trajectory.csv.pdr-k1ll3d_x"):
+        so.smooth_many(walk_dir / "w0", out, progress=False)
+    assert not leftover.exists()
+
+
+def test_an_unwritable_out_is_refused_before_any_work(walk_dir, tmp_path, fake):
+    f = fake()
+    (tmp_path / "file").write_text("")
+    for out in (tmp_path / "file", tmp_path / "file" / "out"):
+        with pytest.raises(PdrError, match="is a file, not a folder"):
+            so.smooth_many(walk_dir, out, progress=False)
+    assert f.calls == []
+
+
+def test_a_full_disk_stops_the_run_with_a_clear_error(walk_dir, tmp_path, fake, monkeypatch):
+    out = tmp_path / "out"
+    fake()
+    so.smooth_many(walk_dir / "w0", out, progress=False)
+    before = _files(out)
+
+    def full(self, path, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(pd.DataFrame, "to_csv", full)
+    with pytest.raises(PdrError, match=r"cannot write .*w0/trajectory.csv: No space left"):
+        so.smooth_many(walk_dir / "w0", out, progress=False, resume=False)
+    assert _files(out) == before
+
+
+def test_outputs_are_checked_against_the_walks_files(walk_dir, tmp_path):
+    so.check_outputs(walk_dir, walk_dir)  # results beside the walks overwrite none of their files
+    with pytest.raises(PdrError, match=r"w0/array.json is an input of this command"):
+        so.refuse_overwriting([walk_dir / "w0" / "array.json"], so.walk_files(walk_dir / "w0"))

@@ -1,0 +1,144 @@
+"""Safe output files: fsync, write errors, units with a manifest, leftovers, checks before work."""
+
+from __future__ import annotations
+
+import errno
+import os
+import stat
+
+import pytest
+
+from pdr.data import atomic
+from pdr.data.atomic import (
+    WriteError,
+    atomic_path,
+    check_output_dir,
+    check_output_file,
+    check_unit,
+    refuse_overwriting,
+    remove_leftovers,
+    write_text_atomic,
+    write_unit,
+)
+from pdr.errors import PdrError
+
+
+def test_a_write_is_fsynced_file_and_folder(tmp_path, monkeypatch):
+    synced = []
+    real = os.fsync
+
+    def record(fd):
+        synced.append(stat.S_ISDIR(os.fstat(fd).st_mode))
+        real(fd)
+
+    monkeypatch.setattr(os, "fsync", record)
+    write_text_atomic(tmp_path / "a.txt", "hello")
+    assert synced == [False, True]  # the file before its rename, its folder after
+    assert (tmp_path / "a.txt").read_text() == "hello"
+
+
+def test_a_full_disk_is_a_clear_error_naming_the_file(tmp_path):
+    target = tmp_path / "out" / "trajectory.csv"
+    write_text_atomic(target, "old")
+    with pytest.raises(WriteError, match=r"trajectory.csv: No space left on device") as info:
+        with atomic_path(target) as tmp:
+            tmp.write_text("half")
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    assert isinstance(info.value, PdrError) and isinstance(info.value, OSError)
+    assert str(target) in str(info.value)
+    assert target.read_text() == "old"
+    assert [p.name for p in target.parent.iterdir()] == ["trajectory.csv"]
+
+
+def test_a_path_under_a_file_is_a_clear_error(tmp_path):
+    (tmp_path / "f").write_text("")
+    with pytest.raises(WriteError, match=r"cannot write .*f/x/y.json"):
+        write_text_atomic(tmp_path / "f" / "x" / "y.json", "{}")
+
+
+def _writers(texts: dict[str, str]):
+    return {name: (lambda path, t=text: write_text_atomic(path, t)) for name, text in texts.items()}
+
+
+def test_a_unit_is_complete_until_one_of_its_files_changes(tmp_path):
+    write_unit(tmp_path, _writers({"a.csv": "1,2\n", "b.json": "{}\n"}))
+    assert check_unit(tmp_path, ("a.csv", "b.json")) is None
+    assert check_unit(tmp_path, ("c.json",)) == "c.json is not in manifest.json"
+    (tmp_path / "a.csv").write_text("1,3\n")
+    assert check_unit(tmp_path) == "a.csv differs from manifest.json"
+    (tmp_path / "a.csv").unlink()
+    assert check_unit(tmp_path) == "a.csv is missing"
+    assert check_unit(tmp_path / "nothing") == "no manifest.json"
+    (tmp_path / "manifest.json").write_text("{")
+    assert check_unit(tmp_path) == "manifest.json cannot be read"
+
+
+@pytest.mark.parametrize("fail_at", [0, 1, 2])
+def test_a_unit_interrupted_at_any_rename_is_incomplete(tmp_path, monkeypatch, fail_at):
+    old = {"a.csv": "old a\n", "b.json": "old b\n"}
+    new = {"a.csv": "new a\n", "b.json": "new b\n"}
+    write_unit(tmp_path, _writers(old))
+    real, calls = os.replace, []
+
+    def replace(src, dst):
+        calls.append(dst)
+        if len(calls) > fail_at:
+            raise OSError(errno.EIO, "simulated crash")
+        real(src, dst)
+
+    monkeypatch.setattr(os, "replace", replace)
+    with pytest.raises(WriteError, match="simulated crash"):
+        write_unit(tmp_path, _writers(new))
+    monkeypatch.undo()
+    files = {n: (tmp_path / n).read_text() for n in old}
+    assert all(files[n] in (old[n], new[n]) for n in old)  # every file old or new, whole
+    # the old unit stays complete until its first file is replaced; after that it is incomplete
+    assert (check_unit(tmp_path) is None) == (fail_at == 0)
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_leftover_temporary_files_are_removed(tmp_path):
+    (tmp_path / ".trajectory.csv.pdr-ab12cd_3.tmp").write_text("half")
+    (tmp_path / ".notes.tmp").write_text("someone else's")
+    (tmp_path / "report.json").write_text("{}")
+    removed = remove_leftovers(tmp_path)
+    assert [p.name for p in removed] == [".trajectory.csv.pdr-ab12cd_3.tmp"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".notes.tmp", "report.json"]
+    assert remove_leftovers(tmp_path / "missing") == []
+    # the temporary files atomic_path makes are those remove_leftovers recognizes
+    with atomic_path(tmp_path / "x.csv") as tmp:
+        assert atomic._LEFTOVER.match(tmp.name)
+
+
+def test_output_folders_and_files_are_checked_before_any_work(tmp_path, monkeypatch):
+    (tmp_path / "file").write_text("")
+    check_output_dir(tmp_path / "new" / "deeper")
+    assert not (tmp_path / "new").exists()  # nothing created by the check
+    with pytest.raises(WriteError, match=r"file is a file, not a folder \(the output folder\)"):
+        check_output_dir(tmp_path / "file")
+    with pytest.raises(WriteError, match=r"file is a file, not a folder \(.*x would be under it"):
+        check_output_dir(tmp_path / "file" / "x")
+    with pytest.raises(WriteError, match="it is a folder, not a file"):
+        check_output_file(tmp_path)
+    check_output_file(tmp_path / "new" / "stance.csv")
+
+    def denied(**kwargs):
+        raise PermissionError(errno.EACCES, os.strerror(errno.EACCES))
+
+    monkeypatch.setattr(atomic.tempfile, "mkstemp", denied)  # root ignores chmod: simulate
+    with pytest.raises(WriteError, match="Permission denied"):
+        check_output_dir(tmp_path / "new")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_outputs_that_are_inputs_are_refused(tmp_path, monkeypatch):
+    walk = tmp_path / "walk"
+    walk.mkdir()
+    (walk / "imu.csv").write_text("t\n")
+    (tmp_path / "link").symlink_to(walk)
+    monkeypatch.chdir(tmp_path)
+    inputs = [walk / "imu.csv", walk / "array.json"]
+    for out in ("walk/imu.csv", "link/imu.csv", "walk/../walk/imu.csv", walk / "array.json"):
+        with pytest.raises(PdrError, match="is an input of this command"):
+            refuse_overwriting([tmp_path / "ok.csv", out], inputs)
+    refuse_overwriting(["walk/stance.csv", "imu.csv"], inputs)
