@@ -7,8 +7,8 @@ shared, a lone absolute time means little. Every case runs in a fresh process (`
 reports its peak resident memory above what it held after building its input (``VmHWM`` minus
 ``VmRSS`` of ``/proc/self/status``, Linux; torch's allocations are invisible to tracemalloc).
 
-Sections (``--only`` picks some; the default runs all but ``solve`` and ``profile``, about 7
-minutes on a loaded 2-core machine; ``solve`` alone takes about 6 more):
+Sections (``--only`` picks some; the default runs all but ``solve``, ``profile`` and
+``faults``, about 7 minutes on a loaded 2-core machine; ``solve`` alone takes about 6 more):
 
 * ``solve``: the block-tridiagonal solve against SuperLU and LAPACK's banded Cholesky on random
   systems (:mod:`pdr.bench.blocktri_bench`).
@@ -38,6 +38,10 @@ minutes on a loaded 2-core machine; ``solve`` alone takes about 6 more):
   :func:`pdr.smooth.api.smooth` in one call against the same walks one call each: speed-up.
 * ``profile``: ``torch.profiler`` table of one linearization and one damped solve on the
   acceptance walk (what bounds an iteration); printed, not in the JSON.
+* ``faults``: ``pdr smooth`` on simulated walks with injected faults (dropped samples, jitter,
+  a gap, an outlier, clipping, a dead sensor, a wrong ``R_SB``, a gyro scale error): ATE
+  against the clean walk's, exit status, whether a warning named the fault
+  (:mod:`pdr.bench.faults`, ``docs/faults.md``); its table under the JSON's ``"faults"`` key.
 
 JSON written by ``--json FILE`` (schema ``"pdr-bench/2"``: ``pdr-bench/1`` of
 :mod:`pdr.bench.blocktri_bench` plus the groups and keys below)::
@@ -60,7 +64,8 @@ JSON written by ``--json FILE`` (schema ``"pdr-bench/2"``: ``pdr-bench/1`` of
         "detail": {...},                   # per group, see the functions' docstrings
         "error": str | null, ...}],
      "summary": [                          # the targets of the issue (met: null with --quick
-       {"name": str, "value": float | null, "target": str, "met": bool | null}]}  # or absent)
+       {"name": str, "value": float | null, "target": str, "met": bool | null}],  # or absent)
+     "faults": {"plan": {...}, "rows": [...]}}  # the faults section: see pdr.bench.faults
 """
 
 from __future__ import annotations
@@ -96,8 +101,8 @@ from pdr.bench.blocktri_bench import (
 from pdr.data.atomic import write_text_atomic
 from pdr.errors import PdrError
 
-SECTIONS = ("solve", "smoother", "baselines", "scaling", "batch", "profile")
-DEFAULT_SECTIONS = SECTIONS[1:-1]
+SECTIONS = ("solve", "smoother", "baselines", "scaling", "batch", "profile", "faults")
+DEFAULT_SECTIONS = ("smoother", "baselines", "scaling", "batch")
 ACCEPTANCE = {"preset": "rectangle", "laps": 10, "seed": 1}
 
 
@@ -637,13 +642,21 @@ def run(
                 add(_in_child(case_batch, (size, plan.batch_s, batched), threads))
     if "profile" in sections:
         log(profile_iteration(plan))
+    faults = None
+    if "faults" in sections:
+        from pdr.bench.faults import FULL_FAULTS, QUICK_FAULTS, run_faults
+
+        faults = run_faults(QUICK_FAULTS if quick else FULL_FAULTS, log)
     summary = summarize(results, quick)
     for s in summary if results else []:
         value = "n/a" if s["value"] is None else f"{s['value']:.4g}"
         met = {None: "not judged", True: "met", False: "MISSED"}[s["met"]]
         log(f"target: {s['name']}: {value} (target {s['target']}): {met}")
-    return {"schema": "pdr-bench/2", "env": env, "results": [asdict(r) for r in results],
-            "summary": summary}  # fmt: skip
+    out = {"schema": "pdr-bench/2", "env": env, "results": [asdict(r) for r in results],
+           "summary": summary}  # fmt: skip
+    if faults is not None:
+        out["faults"] = faults
+    return out
 
 
 def format_line(r: Record) -> str:
@@ -685,8 +698,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1,
                         help="torch threads (default 1, as the smoother)")  # fmt: skip
     parser.add_argument("--only", nargs="+", choices=SECTIONS, metavar="SECTION",
-                        help=f"sections to run, of {', '.join(SECTIONS)} (default: all but "
-                        "profile)")  # fmt: skip
+                        help=f"sections to run, of {', '.join(SECTIONS)} (default: "
+                        f"{', '.join(DEFAULT_SECTIONS)})")  # fmt: skip
     parser.add_argument(
         "--device",
         default="cpu",

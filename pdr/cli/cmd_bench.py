@@ -2,7 +2,8 @@
 
 The sections, the printed lines and the JSON schema of ``--json FILE`` (``pdr-bench/2``) are
 documented in :mod:`pdr.bench.smoother_bench`; the linear-solve section in
-:mod:`pdr.bench.blocktri_bench`.
+:mod:`pdr.bench.blocktri_bench`, the fault-injection section (``--only faults``) in
+:mod:`pdr.bench.faults` and ``docs/faults.md``.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import argparse
 
 from pdr.bench import smoother_bench
 
-HELP = "benchmark the smoother (convergence, baselines, scaling, batching, memory, solve)"
+HELP = "benchmark the smoother (convergence, baselines, scaling, batching, memory, solve, faults)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
