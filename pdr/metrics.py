@@ -223,9 +223,15 @@ def path_length(p: np.ndarray) -> float:
 
 
 def bias_rmse(est: np.ndarray, true: np.ndarray) -> list[float]:
-    """Per-sensor RMSE over all samples and axes of ``est`` vs ``true``, both ``(T, K, 3)``."""
-    d = est - true
-    return [float(np.sqrt(np.nanmean(d[:, i] ** 2))) for i in range(d.shape[1])]
+    """Per-sensor RMSE over the finite samples and axes of ``est`` vs ``true``, ``(T, K, 3)``.
+
+    NaN for a sensor without a finite difference (e.g. one the reader dropped as dead).
+    """
+    d2 = (est - true) ** 2
+    ok = np.isfinite(d2)
+    n = ok.sum(axis=(0, 2))
+    total = np.where(ok, d2, 0.0).sum(axis=(0, 2))
+    return [float(np.sqrt(s / c)) if c else float("nan") for s, c in zip(total, n, strict=True)]
 
 
 def evaluate(

@@ -1,4 +1,5 @@
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -152,3 +153,13 @@ def test_evaluate_rejects_a_trajectory_of_another_length():
     traj = Trajectory(t=t[:-1], p_l=p[:-1], q_lb=q[:-1], v_l=p[:-1])
     with pytest.raises(ValueError, match="samples"):
         evaluate(make(t, p), traj)
+
+
+def test_bias_rmse_of_a_dropped_sensor_is_nan_without_a_warning():
+    true = np.zeros((10, 2, 3))
+    est = np.full((10, 2, 3), 0.1)
+    est[:, 1] = np.nan  # a sensor the reader dropped: its biases are not estimated
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = bias_rmse(est, true)
+    assert out[0] == pytest.approx(0.1) and math.isnan(out[1])
