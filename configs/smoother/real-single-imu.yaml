@@ -79,7 +79,7 @@ solver:
   max_iterations: 25       # all 30 training walks converge in 4-16 iterations
   ftol: 1.0e-10            # |F - F'| (a trial step) or the predicted decrease <= ftol·F
   xtol: 1.0e-10            # ‖δ‖ <= xtol·(‖x‖ + xtol)
-  gtol: 1.0e-8             # max_j |g_j| / sqrt(H_jj·2F) (cosine of r with J's columns)
+  gtol: 1.0e-10            # max_j |g_j| / sqrt(H_jj·2F) (cosine of r, J's columns); 1e-8 stopped a pyshoe walk 1.3 mm early
   damping: marquardt
   initial_damping: 1.0e-16
   max_damping: 1.0e+12

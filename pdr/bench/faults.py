@@ -129,7 +129,7 @@ FAULTS: dict[str, Fault] = {
                      (r"irregular sampling|gap|missing",)),
     "jitter": Fault("time stamps ± 1 ms (uniform), readings at the true instants", _jitter,
                     (r"irregular sampling|jitter",)),
-    "gap": Fault("1 s of rows removed mid-walk", _gap, (r"gap",)),
+    "gap": Fault("1 s of rows removed mid-walk", _gap, (r"gap.*where the foot may move",)),
     "outlier": Fault("one reading acc0_x = 1e30 (mid-walk)", _reading(1e30), (r"acc0_x",)),
     "spike": Fault("one reading acc0_x = 150 m/s² (mid-walk; within ±16 g)", _reading(150.0),
                    (r"acc0_x",)),

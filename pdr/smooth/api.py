@@ -43,9 +43,11 @@ DOWN_WEIGHTED, OVERRULED = 0.5, 0.1
 #: A walk needs at least MIN_STANCE_PHASES stance phases of at least MIN_STANCE_S each: one
 #: phase (or a few samples) leaves the velocity, and so the drift, unconstrained between them.
 MIN_STANCE_PHASES, MIN_STANCE_S = 2, 0.05
-#: s: a gap in the samples longer than this, not between two stance samples, leaves the motion
-#: in it unobserved (a step is ~0.5 s): the positions after it can be off by the distance walked.
-UNOBSERVED_GAP_S = 0.1
+#: s: a gap in the samples longer than UNOBSERVED_GAP_S leaves the motion in it unobserved (the
+#: positions after it can be off by the distance walked), unless both its ends are stance and it
+#: is shorter than MIN_SWING_S, too short for the foot to lift and land again (a swing takes
+#: ~0.4 s walking, ~0.3 s running).
+UNOBSERVED_GAP_S, MIN_SWING_S = 0.1, 0.25
 
 
 @dataclass
@@ -93,8 +95,8 @@ class SmoothResult:
             (see :class:`SmootherOutput`); empty without a robust loss.
         dropped_sensors: sensors left out (dropped by the reader, or without any reading):
             their biases and bias std columns are NaN and not in ``determined``.
-        unobserved_gaps: ``[t_before, t_after]`` (s) of every gap in the samples longer than
-            :data:`UNOBSERVED_GAP_S` outside stance: motion the data do not show.
+        unobserved_gaps: ``[t_before, t_after]`` (s) of every gap in the samples that leaves
+            motion unobserved (:func:`unobserved_gaps`).
     """
 
     trajectory: Trajectory
@@ -316,12 +318,14 @@ def stance_phases(t: np.ndarray, stance: np.ndarray) -> int:
 
 
 def unobserved_gaps(t: np.ndarray, stance: np.ndarray) -> list[list[float]]:
-    """``[t_before, t_after]`` of the gaps longer than :data:`UNOBSERVED_GAP_S` outside stance.
+    """``[t_before, t_after]`` of the gaps in the samples that leave motion unobserved.
 
-    A gap between two stance samples is harmless (the foot rests); any other leaves the motion
-    in it unobserved.
+    Those longer than :data:`UNOBSERVED_GAP_S`, except gaps shorter than :data:`MIN_SWING_S`
+    between two stance samples (the foot rests through them).
     """
-    k = np.flatnonzero((np.diff(t) > UNOBSERVED_GAP_S) & ~(stance[:-1] & stance[1:]))
+    dt = np.diff(t)
+    resting = stance[:-1] & stance[1:] & (dt < MIN_SWING_S)
+    k = np.flatnonzero((dt > UNOBSERVED_GAP_S) & ~resting)
     return [[float(t[i]), float(t[i + 1])] for i in k]
 
 
@@ -331,10 +335,10 @@ def _warn_gaps(name: str, gaps: list[list[float]]) -> None:
     longest = max(b - a for a, b in gaps)
     listed = ", ".join(f"{a:.6g}–{b:.6g} s" for a, b in gaps[:5]) + (", …" if len(gaps) > 5 else "")
     warnings.warn(
-        f"{name}: {len(gaps)} gap(s) in the samples longer than {UNOBSERVED_GAP_S:g} s outside "
-        f"stance (t = {listed}; the longest {longest:.3g} s): the motion in them is not observed, "
-        "so the positions after a gap can be off by the distance walked in it (report.json "
-        '"unobserved_gaps")',
+        f"{name}: {len(gaps)} gap(s) in the samples longer than {UNOBSERVED_GAP_S:g} s where the "
+        f"foot may move (t = {listed}; the longest {longest:.3g} s): the motion in them is not "
+        "observed, so the positions after a gap can be off by the distance walked in it "
+        '(report.json "unobserved_gaps")',
         WalkFormatWarning,
         stacklevel=3,
     )
@@ -361,7 +365,10 @@ def smooth(
             results carry the walk's own time stamps either way).
         soft: weight the pseudo-measurements by √p_stance instead of thresholding at 0.5.
         device: torch device (default CPU).
-        dtype: float64 (default) or float32.
+        dtype: float64 (default) or float32: the state, residuals and Jacobians in that dtype,
+            the system in float64 (:mod:`pdr.smooth.problem`). float32 agrees with float64 to
+            µm on walks of a few seconds, but its residuals lose the metres-large positions'
+            last digits: on a 50 s pyshoe walk (10,120 samples) it converged 10 mm away.
         callback: called after every LM iteration.
 
     Raises:

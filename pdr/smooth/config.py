@@ -187,7 +187,7 @@ class SolverOptions:
     max_iterations: int = 30
     ftol: float = 1e-10
     xtol: float = 1e-10
-    gtol: float = 1e-8
+    gtol: float = 1e-10
     damping: DampingMode = "marquardt"
     initial_damping: float = 1e-16
     max_damping: float = 1e12

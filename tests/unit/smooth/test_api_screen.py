@@ -11,7 +11,7 @@ from pdr.data import WalkFormatWarning, read_walk, write_walk
 from pdr.errors import PdrError
 from pdr.metrics import align_estimate
 from pdr.sim import SensorConfig, simulate_preset
-from pdr.smooth.api import smooth, stance_phases
+from pdr.smooth.api import smooth, stance_phases, unobserved_gaps
 from pdr.smooth.solver import Status
 
 G2 = 2 * 9.80665
@@ -82,7 +82,7 @@ def test_gap_outside_stance_is_warned_and_reported(walk):
     a = swing[0] + 5  # a 0.25 s gap that starts in a swing
     keep = np.r_[0:a, a + 50 : walk.n_samples]
     cut = _select(walk, keep)
-    with pytest.warns(WalkFormatWarning, match=r"1 gap\(s\) in the samples longer than 0.1 s"):
+    with pytest.warns(WalkFormatWarning, match=r"1 gap\(s\) in the samples longer than 0.1 s w"):
         (res,) = smooth([cut])
     assert res.unobserved_gaps == [[float(walk.t[a - 1]), float(walk.t[a + 50])]]
 
@@ -95,6 +95,15 @@ def test_gap_within_stance_is_not_warned(walk, recwarn):
     (res,) = smooth([_select(walk, keep)])
     assert res.unobserved_gaps == []
     assert not [w for w in recwarn if "gap(s) in the samples" in str(w.message)]
+
+
+def test_long_gap_between_stance_samples_is_warned():
+    t = np.r_[np.arange(100), np.arange(100) + 300] / 200.0  # 1.5 s lost: a stride fits in it
+    stance = np.ones(200, dtype=bool)
+    assert unobserved_gaps(t, stance) == [[t[99], t[100]]]
+    short = np.r_[np.arange(100), np.arange(100) + 140] / 200.0  # 0.2 s of rest lost
+    assert unobserved_gaps(short, stance) == []
+    assert unobserved_gaps(short, ~stance) == [[short[99], short[100]]]
 
 
 def _select(walk, keep):
