@@ -16,6 +16,7 @@ import numpy as np
 
 from pdr.data.validate import AXES, WalkFormatWarning, check_units
 from pdr.data.walk import ArrayGeometry
+from pdr.detect.postprocess import runs
 from pdr.errors import WalkFormatError
 
 # Glitches: no MEMS gyroscope reports more than ±4000 °/s (69.8 rad/s) and no high-g
@@ -61,12 +62,6 @@ def _rows(idx: np.ndarray) -> str:
     """1-based data rows of 0-based indices: the first few and the count."""
     shown = ", ".join(str(i + 1) for i in idx[:_SHOWN])
     return shown + (f", … ({len(idx)} rows)" if len(idx) > _SHOWN else "")
-
-
-def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Start and end (exclusive) indices of the runs of True in a 1-D bool array."""
-    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-    return np.flatnonzero(d == 1), np.flatnonzero(d == -1)
 
 
 def _extremes(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -146,7 +141,7 @@ def find_dead(t: np.ndarray, data: dict[str, np.ndarray]) -> dict[int, str]:
                 changing = ~same & np.isfinite(x[1:, :, 0])
                 moved = changing.sum(1, keepdims=True) - changing > 0
                 others = np.concatenate([np.zeros((1, k)), np.cumsum(moved, axis=0)])
-            s, e = _runs(frozen)
+            s, e = runs(frozen)
             long = (t[e] - t[s] >= DEAD_MIN_S) & (others[e, i] - others[s, i] >= (e - s) / 2)
             if long.any():
                 j = np.flatnonzero(long)[np.argmax((e - s)[long])]
@@ -352,7 +347,7 @@ def _clip_report(t: np.ndarray, found: dict[str, Index], data: dict) -> list[dic
             r = np.unique(rows[(sensors == i) & (axes == j)])
             mask = np.zeros(len(t), dtype=bool)
             mask[r] = True
-            s, e = _runs(mask)
+            s, e = runs(mask)
             out.append({
                 "sensor": i, "column": f"{kind}{i}_{AXES[j]}", "samples": int(r.size),
                 "level": float(np.abs(data[kind][r, i, j]).min()), "unit": UNITS[kind],

@@ -26,6 +26,7 @@ from pdr.data.resample import regular_times
 from pdr.data.trajectory import Trajectory
 from pdr.data.validate import WalkFormatWarning
 from pdr.data.walk import Walk, WalkBatch, to_batch
+from pdr.detect.postprocess import run_durations, runs
 from pdr.ekf import run_ekf
 from pdr.errors import PdrError
 from pdr.geometry.quaternion import quat_mul, quat_rotate, quat_yaw, so3_exp
@@ -308,13 +309,11 @@ def _walk_result(out: SmootherOutput, i: int, walk: Walk, stance: np.ndarray) ->
 def stance_phases(t: np.ndarray, stance: np.ndarray) -> int:
     """Number of runs of ``stance`` lasting at least :data:`MIN_STANCE_S`.
 
-    A run of samples ``a..b`` lasts ``t[b] - t[a]`` plus one median period (each sample stands
-    for one period).
+    Durations as :func:`pdr.detect.postprocess.run_durations` (each sample stands for the
+    interval up to the next one).
     """
-    d = np.diff(np.concatenate([[0], stance.astype(np.int8), [0]]))
-    start, end = np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
-    period = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
-    return int(np.sum(t[end] - t[start] + period >= MIN_STANCE_S * (1 - 1e-9)))
+    starts, stops = runs(stance)
+    return int(np.sum(run_durations(t, starts, stops) >= MIN_STANCE_S * (1 - 1e-9)))
 
 
 def unobserved_gaps(t: np.ndarray, stance: np.ndarray) -> list[list[float]]:
