@@ -173,8 +173,9 @@ def run(args: argparse.Namespace) -> int:
                       "report.json \"robust\"", file=sys.stderr)  # fmt: skip
         status = 0 if res.status.name == "CONVERGED" else 3
         if status:
-            print(f"pdr: 1 of 1 walk(s) did not converge: {walk.name} "
-                  f"({res.status.name.lower()}: {res.reason}); see {out / 'report.json'}",
-                  file=sys.stderr)  # fmt: skip
+            why = res.status.name.lower()
+            why += f": {res.reason}" if res.reason != why else " reached"
+            print(f"pdr: 1 of 1 walk(s) did not converge: {walk.name} ({why}); see "
+                  f"{out / 'report.json'}", file=sys.stderr)  # fmt: skip
     print(f"wrote {out / 'trajectory.csv'} and {out / 'report.json'}", file=sys.stderr)
     return status
