@@ -62,12 +62,13 @@ def test_float32_with_one_ulp_of_input_noise():
 def test_gradient_rule_is_scale_free():
     # At a minimum (reached with ftol/xtol at the float64 floor) the scaled gradient rule
     # (cosine of the residual with each column of J, pdr.smooth.solver) stops at once; an
-    # absolute bound on the unscaled gradient (1e-8) did not.
+    # absolute bound on the unscaled gradient (1e-8) did not. The cosine there is round-off
+    # (~1e-11 on one machine), so the bound asked for is well above it.
     batch = to_batch([_walk("single", 0)])
     gravity = torch.tensor([9.81], dtype=torch.float64)
     x0 = initial_state(batch, batch.stance, gravity)
     problem = build_problem(batch, batch.stance, gravity, align_gauge(x0).q_lb[:, 0], CONFIG)
     tight = SolverOptions(ftol=1e-20, xtol=1e-20, gtol=1e-20)
     first = levenberg_marquardt(problem, x0, tight)
-    again = levenberg_marquardt(problem, first.state, CONFIG.solver)
+    again = levenberg_marquardt(problem, first.state, dataclasses.replace(CONFIG.solver, gtol=1e-8))
     assert again.status == [Status.CONVERGED] and again.reason == ["gtol"]
