@@ -9,6 +9,7 @@ probability reaches it.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -31,6 +32,7 @@ from pdr.errors import PdrError
 
 if TYPE_CHECKING:
     from pdr.data.walk import Walk
+    from pdr.detect.onnx_detector import OnnxStanceDetector
 
 DETECTORS: tuple[str, ...] = (*CLASSICAL_DETECTORS, "learned")
 LEARNED_MODEL = "stance_detector.onnx"
@@ -152,10 +154,7 @@ def detect_stance(
         from pdr.detect.onnx_detector import OnnxStanceDetector
 
         model = OnnxStanceDetector(onnx)
-        gravity = float(walk.meta["gravity"]) if "gravity" in walk.meta else None
-        p = np.asarray(
-            model.predict_proba(walk.t, walk.gyr, walk.acc, walk.array.r_sb, gravity=gravity)
-        )
+        p = learned_proba(model, walk)
         thr = float(model.threshold if threshold is None else threshold)
         stance, statistic = p >= thr, None
     else:
@@ -187,6 +186,32 @@ def detect_stance(
         detector=detector,
         threshold=thr,
     )
+
+
+def learned_proba(model: OnnxStanceDetector, walk: Walk) -> np.ndarray:
+    """``(T,)`` a learned model's stance probability at every sample of ``walk``, at any rate.
+
+    A walk whose median rate is more than :data:`~pdr.detect.onnx_detector.RATE_TOLERANCE` from
+    the model's is resampled to the model's rate (:func:`pdr.data.resample.resample`: linear,
+    anti-aliased when down-sampling), and the probabilities are interpolated linearly back onto
+    the walk's own ``t``, with a warning saying so.
+    """
+    from pdr.detect.onnx_detector import RATE_TOLERANCE
+
+    gravity = float(walk.meta["gravity"]) if "gravity" in walk.meta else None
+    at = walk
+    if abs(walk.rate / model.rate_hz - 1.0) > RATE_TOLERANCE:
+        from pdr.data.resample import resample
+
+        warnings.warn(
+            f"{walk.name}: sampled at {walk.rate:.4g} Hz, the stance model at "
+            f"{model.rate_hz:.4g} Hz: it runs on the walk resampled to {model.rate_hz:.4g} Hz "
+            "(pdr.data.resample) and its output is interpolated back onto the walk's own t",
+            stacklevel=3,
+        )
+        at = resample(walk, model.rate_hz)
+    p = model.predict_proba(at.t, at.gyr, at.acc, walk.array.r_sb, gravity=gravity)
+    return np.asarray(p if at is walk else np.interp(walk.t, at.t, p), dtype=np.float32)
 
 
 def tune_threshold(

@@ -75,3 +75,24 @@ def test_detect_user_errors(walk_dir, tmp_path, capsys, extra, message):
     err = capsys.readouterr().err
     assert err.startswith("pdr: error:") and message in err and len(err.splitlines()) == 1
     assert not out.exists()
+
+
+def test_learned_detector_on_a_100_hz_walk(tmp_path, capsys):
+    import warnings
+
+    import pandas as pd
+
+    from pdr.sim import simulate_preset
+
+    walk = simulate_preset("straight", duration=4.0, seed=0, rate=100.0, array="single")
+    write_walk(walk, tmp_path / "w100")
+    out = tmp_path / "stance.csv"
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        code = main(["detect", str(tmp_path / "w100"), "--detector", "learned", "--out", str(out)])
+    assert code == 0
+    assert "sampled at 100 Hz, the stance model at 200 Hz" in capsys.readouterr().err
+    written = pd.read_csv(out)
+    np.testing.assert_array_equal(written["t"].to_numpy(), walk.t)  # the walk's own t
+    stance, p = read_stance(out, walk)
+    assert p is not None and stance.shape == (walk.n_samples,) and stance.any()

@@ -1,4 +1,5 @@
 import dataclasses
+import warnings
 
 import numpy as np
 import pytest
@@ -164,3 +165,44 @@ def test_learned_detector():
     r2 = detect_stance(walk, str(path), threshold=0.3)
     np.testing.assert_allclose(r2.p_stance, r.p_stance)
     np.testing.assert_array_equal(r2.stance, r.p_stance >= 0.3)
+
+
+def _decimated(walk, step):
+    """The walk at every ``step``-th sample (a slower sensor on the same motion)."""
+    fields = ("t", "gyr", "acc", "stance", "ref_p", "ref_q", "bias_g", "bias_a")
+    return dataclasses.replace(
+        walk, **{f: getattr(walk, f)[::step] for f in fields if getattr(walk, f) is not None}
+    )
+
+
+def test_learned_detector_takes_any_rate_with_a_note():
+    from pdr.sim import simulate_preset
+
+    walk = simulate_preset("straight", duration=6.0, seed=1, rate=200.0, array="single")
+    slow = _decimated(walk, 2)  # 100 Hz
+    with pytest.warns(UserWarning, match=r"sampled at 100 Hz, the stance model at 200 Hz"):
+        r = detect_stance(slow, "learned")
+    assert r.p_stance.shape == (slow.n_samples,) and np.isfinite(r.p_stance).all()
+    np.testing.assert_array_equal(r.stance, r.p_stance >= r.threshold)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # at the model's rate: no resampling, no note
+        detect_stance(walk, "learned")
+
+
+def test_learned_detector_f1_is_the_same_from_60_to_1000_hz():
+    # the same path and seed at each rate (60 Hz: every other sample of 120 Hz); F1 against
+    # the simulator's stance on a common 100 Hz grid of times
+    from pdr.sim import simulate_preset
+
+    grid = np.arange(0.5, 9.5, 0.01)
+    f1 = []
+    for rate, step in ((120.0, 2), (100.0, 1), (200.0, 1), (400.0, 1), (1000.0, 1)):
+        walk = simulate_preset("random", duration=10.0, seed=2, rate=rate, array="single")
+        walk = _decimated(walk, step)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            stance = detect_stance(walk, "learned").stance
+        at = np.clip(np.searchsorted(walk.t, grid), 0, walk.n_samples - 1)
+        det, true = stance[at], walk.stance[at]
+        f1.append(2 * (det & true).sum() / (det.sum() + true.sum()))
+    assert min(f1) > 0.9 and max(f1) - min(f1) < 0.03, f1
