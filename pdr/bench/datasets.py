@@ -1,7 +1,7 @@
 """Evaluation on the public real datasets: the smoother and the EKF against the sources' results.
 
 Run it as ``python -m pdr.bench.datasets pyshoe|koroglu [--config FILE] [--walks train|val|all]
-[--json OUT]``. It prints one row per walk and the medians, and writes the same as JSON.
+[--rate HZ] [--json OUT]``. It prints one row per walk and the medians, and writes the same as JSON.
 
 * ``pyshoe``: the 38 VICON walks of ``shared/data/pyshoe_vicon`` (single LORD MicroStrain IMU on
   a shoe, 200 Hz, dense VICON positions), with the stance labels that come with them (pyshoe's
@@ -21,7 +21,8 @@ Both estimators get the same stance mask. The smoother solves walks in batches o
 JSON (schema ``"pdr-datasets/1"``)::
 
     {"schema": "pdr-datasets/1", "dataset": str, "walks": str, "config": str | null,
-     "detector": str | null, "rows": [{"walk": str, "duration_s": float, "stance_frac": float,
+     "detector": str | null, "rate_hz": float | null,
+     "rows": [{"walk": str, "duration_s": float, "stance_frac": float,
         "smoother_m": float | null, "ekf_m": float | null, "source_m": float | null,
         "metric": "armse_2d_m" | "ate_rmse_2d_m", "iterations": int, "status": str,
         "smoother_s": float}],
@@ -43,6 +44,7 @@ import numpy as np
 from pdr.config import load_config
 from pdr.data.atomic import write_text_atomic
 from pdr.data.io import read_walk
+from pdr.data.resample import resample
 from pdr.data.walk import Walk
 from pdr.detect.registry import detect_stance, is_learned
 from pdr.detect.scores import PYSHOE_TRAIN, PYSHOE_VALIDATION, PYSHOE_WALKS
@@ -155,6 +157,7 @@ def evaluate_dataset(
     batch_size: int = 8,
     root: Path | None = None,
     names: Sequence[str] | None = None,
+    rate_hz: float | None = None,
 ) -> dict:
     """Smoother, EKF and source on a dataset's walks (the JSON of the module docstring).
 
@@ -166,11 +169,15 @@ def evaluate_dataset(
         batch_size: walks per smoother call.
         root: ``shared/data``; None = beside the repository.
         names: walk directory names, overriding ``walks``.
+        rate_hz: resample every walk to this rate first (:func:`pdr.data.resample.resample`,
+            anti-aliased): how the estimators fare on a slower or faster sensor.
     """
     if dataset == "koroglu" and detector is None:
         detector = "learned"
     names = list(names) if names is not None else walk_names(dataset, walks, root)
     ws = load_walks(dataset, names, root)
+    if rate_hz is not None:
+        ws = [resample(w, rate_hz) for w in ws]
     cfg = config or SmootherConfig()
     stances = stance_masks(ws, detector, cfg.stance.learned_threshold)
     metric = METRIC[dataset]
@@ -183,7 +190,7 @@ def evaluate_dataset(
                      **r, "ekf_m": e, "source_m": src, "metric": metric})  # fmt: skip
     median = {k: _median([r[k] for r in rows]) for k in ("smoother_m", "ekf_m", "source_m")}
     return {"schema": "pdr-datasets/1", "dataset": dataset, "walks": walks, "detector": detector,
-            "rows": rows, "median": median}  # fmt: skip
+            "rate_hz": rate_hz, "rows": rows, "median": median}  # fmt: skip
 
 
 def _fmt(x: float | None) -> str:
@@ -218,10 +225,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--walks", choices=("train", "val", "all"), default="all")
     ap.add_argument("--detector", help="stance detector instead of the labels")
     ap.add_argument("--batch-size", type=int, default=8)
+    ap.add_argument("--rate", type=float, metavar="HZ", help="resample the walks to HZ first")
     ap.add_argument("--json", type=Path, help="write the result here")
     args = ap.parse_args(argv)
     cfg = load_config(SmootherConfig, args.config)
-    result = evaluate_dataset(args.dataset, args.walks, cfg, args.detector, args.batch_size)
+    result = evaluate_dataset(args.dataset, args.walks, cfg, args.detector, args.batch_size,
+                              rate_hz=args.rate)  # fmt: skip
     result["config"] = None if args.config is None else str(args.config)
     print(format_table(result))
     if args.json is not None:
