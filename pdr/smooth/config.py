@@ -200,8 +200,9 @@ class SolverOptions:
         _check_positive(self)
         _check_choice("damping", self.damping, ("marquardt", "identity"))
         _check_choice("linear_solver", self.linear_solver, ("auto", "cr", "seq"))
-        if self.max_iterations < 0 or self.chunk_nodes < 1 or self.num_threads < 0:
-            raise ValueError("max_iterations must be >= 0, chunk_nodes >= 1 and num_threads >= 0")
+        for name, least in (("max_iterations", 0), ("chunk_nodes", 1), ("num_threads", 0)):
+            if getattr(self, name) < least:
+                raise ValueError(f"{name} must be >= {least}, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True)

@@ -68,8 +68,9 @@ WRONG_TYPES = [
     # ranges: the dataclasses' own checks, under the section's key
     ("sensors: {sigma_gyr: -0.01}", "sensors: sigma_gyr must be > 0, got -0.01"),
     ("prior: {sigma_yaw: 0}", "prior: sigma_yaw must be > 0, got 0.0"),
-    ("solver: {max_iterations: -1}", "solver: max_iterations must be >= 0"),
-    ("solver: {num_threads: -2}", "solver: "),  # the message names every integer's range
+    ("solver: {max_iterations: -1}", "solver: max_iterations must be >= 0, got -1"),
+    ("solver: {chunk_nodes: 0}", "solver: chunk_nodes must be >= 1, got 0"),
+    ("solver: {num_threads: -2}", "solver: num_threads must be >= 0, got -2"),
 ]  # fmt: skip
 
 
