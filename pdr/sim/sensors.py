@@ -102,8 +102,13 @@ class SensorConfig:
         for name in ("drop", "missing"):
             if not 0.0 <= getattr(self, name) < 1.0:
                 raise ValueError(f"{name} must be a probability in [0, 1)")
-        if self.jitter < 0:
-            raise ValueError("jitter must be >= 0")
+        for name in ("gyr_noise", "acc_noise", "gyr_scale", "acc_scale", "jitter"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("gyr_lsb", "acc_lsb", "gyr_range", "acc_range"):
+            value = getattr(self, name)
+            if value is not None and not value > 0.0:
+                raise ValueError(f"{name} must be > 0 or None, got {value}")
 
 
 # The MPU-9250's 16-bit steps at its ±2000 °/s and ±16 g ranges.

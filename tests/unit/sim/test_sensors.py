@@ -200,7 +200,9 @@ def test_drop_jitter_missing(exact_config):
     assert np.isnan(miss.gyr).sum() == 3 * nan.sum() and 0.03 < nan.mean() < 0.07
 
 
-@pytest.mark.parametrize("bad", [dict(drop=1.0), dict(missing=-0.1), dict(jitter=-1.0)])
+@pytest.mark.parametrize("bad", [dict(drop=1.0), dict(missing=-0.1), dict(jitter=-1.0),
+                                 dict(gyr_noise=-0.01), dict(acc_scale=float("nan")),
+                                 dict(gyr_range=-1.0), dict(acc_lsb=0.0)])  # fmt: skip
 def test_bad_sensor_options(bad):
     with pytest.raises(ValueError):
         SensorConfig(**bad)
