@@ -114,7 +114,8 @@ def test_imports_and_predicts_without_torch(random_model):
         "t = np.arange(300) / 200.0\n"
         "gyr = np.sin(np.arange(900.0)).reshape(300, 1, 3)\n"
         "acc = np.cos(np.arange(900.0)).reshape(300, 1, 3) + [0, 0, 9.81]\n"
-        "print(repr(det.predict_proba(t, gyr, acc, np.eye(3)[None]).tolist()))\n"
+        "import json\n"
+        "print(json.dumps(det.predict_proba(t, gyr, acc, np.eye(3)[None]).tolist()))\n"
     )
     out = subprocess.run(
         [sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True
@@ -123,7 +124,7 @@ def test_imports_and_predicts_without_torch(random_model):
     gyr = np.sin(np.arange(900.0)).reshape(300, 1, 3)
     acc = np.cos(np.arange(900.0)).reshape(300, 1, 3) + [0, 0, 9.81]
     expected = OnnxStanceDetector(path).predict_proba(t, gyr, acc, np.eye(3)[None])
-    np.testing.assert_array_equal(np.array(eval(out), dtype=np.float32), expected)
+    np.testing.assert_array_equal(np.array(json.loads(out), dtype=np.float32), expected)
 
 
 def test_walk_at_another_rate_is_refused_with_a_hint(random_model):
