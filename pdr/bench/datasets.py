@@ -13,7 +13,9 @@ Run it as ``python -m pdr.bench.datasets pyshoe|koroglu [--config FILE] [--walks
 * ``koroglu``: the 5 hallway walks of ``shared/data/koroglu_gx5_raw`` (single GX5-25, no stance
   labels, footprint positions at stride ends only). Stance from ``--detector`` (default
   ``learned``). Metric: RMSE at the footprints after SE(2) alignment (``ate_rmse_2d_m`` of
-  :func:`pdr.metrics.evaluate`); the source publishes no per-walk error for these walks.
+  :func:`pdr.metrics.evaluate`); the source publishes no per-walk error for these walks. Also
+  the stride recall of the stance mask (:func:`pdr.detect.scores.stride_recall`) against each
+  walk's ``strides.csv`` (found / total; the table's last row sums them).
 
 Both estimators get the same stance mask. The smoother solves walks in batches of
 ``--batch-size`` walks of similar length (the pyshoe and koroglu walks are all K = 1).
@@ -25,7 +27,7 @@ JSON (schema ``"pdr-datasets/1"``)::
      "rows": [{"walk": str, "duration_s": float, "stance_frac": float,
         "smoother_m": float | null, "ekf_m": float | null, "source_m": float | null,
         "metric": "armse_2d_m" | "ate_rmse_2d_m", "iterations": int, "status": str,
-        "smoother_s": float}],
+        "smoother_s": float, "strides_found": int, "strides_total": int}],
      "median": {"smoother_m": float, "ekf_m": float, "source_m": float | null}}
 """
 
@@ -40,6 +42,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from pdr.config import load_config
 from pdr.data.atomic import write_text_atomic
@@ -47,7 +50,7 @@ from pdr.data.io import read_walk
 from pdr.data.resample import resample
 from pdr.data.walk import Walk
 from pdr.detect.registry import detect_stance, is_learned
-from pdr.detect.scores import PYSHOE_TRAIN, PYSHOE_VALIDATION, PYSHOE_WALKS
+from pdr.detect.scores import PYSHOE_TRAIN, PYSHOE_VALIDATION, PYSHOE_WALKS, stride_recall
 from pdr.ekf import ekf_trajectory
 from pdr.metrics import evaluate
 from pdr.resources import project_root
@@ -184,35 +187,53 @@ def evaluate_dataset(
     sm = run_smoother(ws, stances, cfg, metric, batch_size)
     ek = run_ekf(ws, stances, metric)
     rows = []
-    for w, s, r, e in zip(ws, stances, sm, ek, strict=True):
+    for name, w, s, r, e in zip(names, ws, stances, sm, ek, strict=True):
         src = w.meta.get("source_best_error_m")
         rows.append({"walk": w.name, "duration_s": w.duration, "stance_frac": float(s.mean()),
                      **r, "ekf_m": e, "source_m": src, "metric": metric})  # fmt: skip
+        strides = stride_times(dataset, name, root)
+        if strides is not None:
+            found, total = stride_recall(w.t, s, strides)
+            rows[-1].update(strides_found=found, strides_total=total)
     median = {k: _median([r[k] for r in rows]) for k in ("smoother_m", "ekf_m", "source_m")}
     return {"schema": "pdr-datasets/1", "dataset": dataset, "walks": walks, "detector": detector,
             "rate_hz": rate_hz, "rows": rows, "median": median}  # fmt: skip
+
+
+def stride_times(dataset: str, name: str, root: Path | None = None) -> np.ndarray | None:
+    """``(S,)`` s, the stride times in a walk's ``strides.csv`` (column ``t``), or None."""
+    path = (root or data_root()) / _DIRS[dataset] / name / "strides.csv"
+    return pd.read_csv(path)["t"].to_numpy(dtype=float) if path.is_file() else None
 
 
 def _fmt(x: float | None) -> str:
     return "   -  " if x is None or not math.isfinite(x) else f"{x:6.3f}"
 
 
+def _strides(found: int | None, total: int | None) -> str:
+    return "-" if total is None else f"{found}/{total}"
+
+
 def format_table(result: dict) -> str:
-    """The per-walk table and the medians, as Markdown."""
+    """The per-walk table and the medians (stride recall: the sums), as Markdown."""
     lines = [
-        f"| walk | s | stance | smoother {result['rows'][0]['metric']} | EKF | source | it |",
-        "|---|---:|---:|---:|---:|---:|---:|",
+        f"| walk | s | stance | smoother {result['rows'][0]['metric']} | EKF | source | it | "
+        "strides |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in result["rows"]:
         lines.append(
             f"| {r['walk']} | {r['duration_s']:.1f} | {r['stance_frac']:.2f} | "
             f"{_fmt(r['smoother_m'])} | {_fmt(r['ekf_m'])} | {_fmt(r['source_m'])} | "
-            f"{r['iterations']} |"
+            f"{r['iterations']} | {_strides(r.get('strides_found'), r.get('strides_total'))} |"
         )
     m = result["median"]
+    counted = [r for r in result["rows"] if "strides_total" in r]
+    found = sum(r["strides_found"] for r in counted) if counted else None
+    total = sum(r["strides_total"] for r in counted) if counted else None
     lines.append(
         f"| **median** ({len(result['rows'])}) | | | {_fmt(m['smoother_m'])} | "
-        f"{_fmt(m['ekf_m'])} | {_fmt(m.get('source_m'))} | |"
+        f"{_fmt(m['ekf_m'])} | {_fmt(m.get('source_m'))} | | {_strides(found, total)} |"
     )
     return "\n".join(lines)
 

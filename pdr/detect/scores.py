@@ -5,7 +5,9 @@ F1 = 2 TP / (2 TP + FP + FN), stance being the positive class. Where neither the
 the labels hold any stance, all three are 1; where only one of them does, the undefined ratio is
 0. Timing: each labelled stance phase is matched to the predicted phase that overlaps it most;
 the onset (offset) error is the time of the predicted phase's first (last) sample minus that of
-the labelled one, s.
+the labelled one, s. Strides (:func:`stride_recall`): a reference stride time (e.g. the end of a
+zero-velocity interval, koroglu's ``strides.csv``) is found where a detected stance sample lies
+within :data:`STRIDE_TOLERANCE_S` of it.
 
 ``PYSHOE_VALIDATION`` fixes the split of the 38 pyshoe VICON walks used for every detector
 comparison in pdr: the walks at positions 0, 5, 10, …, 35 of the sorted directory names.
@@ -37,6 +39,8 @@ PYSHOE_WALKS: tuple[str, ...] = tuple(
         """.split()
     )
 )
+#: s: a reference stride counts as found where a detected stance sample lies this close to it.
+STRIDE_TOLERANCE_S = 0.1
 #: Validation walks: positions 0, 5, …, 35 of :data:`PYSHOE_WALKS`.
 PYSHOE_VALIDATION: tuple[str, ...] = PYSHOE_WALKS[::5]
 #: Training walks: the other 30.
@@ -66,6 +70,27 @@ class StanceScores:
     n_label_phases: int
     n_pred_phases: int
     n_missed_phases: int
+
+
+def stride_recall(
+    t: np.ndarray, stance: np.ndarray, stride_t: np.ndarray, tolerance: float = STRIDE_TOLERANCE_S
+) -> tuple[int, int]:
+    """``(found, total)``: reference strides with a detected stance sample within ``tolerance``.
+
+    Args:
+        t: ``(T,)`` s, the walk's sample times.
+        stance: ``(T,)`` bool, the detection.
+        stride_t: ``(S,)`` s, the reference stride times.
+        tolerance: s.
+    """
+    ts = np.asarray(t, dtype=float)[np.asarray(stance, dtype=bool)]
+    stride_t = np.asarray(stride_t, dtype=float)
+    if ts.size == 0:
+        return 0, int(stride_t.size)
+    i = np.searchsorted(ts, stride_t)
+    nearest = np.minimum(np.abs(ts[np.clip(i - 1, 0, ts.size - 1)] - stride_t),
+                         np.abs(ts[np.clip(i, 0, ts.size - 1)] - stride_t))  # fmt: skip
+    return int(np.sum(nearest <= tolerance)), int(stride_t.size)
 
 
 def _ratio(num: float, den: float, both_empty: bool) -> float:

@@ -6,6 +6,7 @@ import json
 import math
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from pdr.bench import datasets
@@ -50,3 +51,23 @@ def test_one_short_walk(shared_data, tmp_path):
     table = datasets.format_table(result)
     assert WALK in table and f"{row['smoother_m']:6.3f}" in table
     assert json.loads(json.dumps(result))["rows"][0]["iterations"] == row["iterations"]
+
+
+def test_koroglu_stride_times_and_recall(shared_data):
+    from pdr.detect.registry import detect_stance
+    from pdr.detect.scores import stride_recall
+
+    (walk,) = datasets.load_walks("koroglu", ["exp34"], shared_data)
+    strides = datasets.stride_times("koroglu", "exp34", shared_data)
+    assert strides is not None and len(strides) > 20 and (strides > walk.t[0]).all()
+    assert datasets.stride_times("pyshoe", WALK, shared_data) is None
+    at_strides = np.zeros(walk.n_samples, dtype=bool)
+    at_strides[np.clip(np.searchsorted(walk.t, strides), 0, walk.n_samples - 1)] = True
+    assert stride_recall(walk.t, at_strides, strides) == (len(strides), len(strides))
+    found, total = stride_recall(walk.t, detect_stance(walk, "learned").stance, strides)
+    assert total == len(strides) and 0 < found <= total
+    row = {"walk": "w", "duration_s": 1.0, "stance_frac": 0.5, "smoother_m": 0.1, "ekf_m": 0.2,
+           "source_m": None, "iterations": 3, "metric": "ate_rmse_2d_m",
+           "strides_found": found, "strides_total": total}  # fmt: skip
+    table = datasets.format_table({"rows": [row], "median": {"smoother_m": 0.1, "ekf_m": 0.2}})
+    assert table.count(f"{found}/{total}") == 2

@@ -86,3 +86,15 @@ def test_pyshoe_split(shared_data):
     assert list(PYSHOE_WALKS) == names
     assert list(PYSHOE_VALIDATION) == [names[i] for i in (0, 5, 10, 15, 20, 25, 30, 35)]
     assert sorted(PYSHOE_TRAIN + PYSHOE_VALIDATION) == names and len(PYSHOE_TRAIN) == 30
+
+
+def test_stride_recall_counts_strides_with_stance_nearby():
+    from pdr.detect.scores import stride_recall
+
+    t = np.arange(1000) / 100.0
+    stance = np.zeros(1000, dtype=bool)
+    stance[100:120] = stance[500:510] = True  # 1.00-1.19 s and 5.00-5.09 s
+    # 1.25 s: 0.06 s after a stance sample; 1.35 s: 0.16 s; 5.0 s: in it; 7.0 s: none near
+    assert stride_recall(t, stance, np.array([1.25, 1.35, 5.0, 7.0])) == (2, 4)
+    assert stride_recall(t, stance, np.array([1.35]), tolerance=0.2) == (1, 1)
+    assert stride_recall(t, np.zeros(1000, dtype=bool), np.array([1.0, 2.0])) == (0, 2)
