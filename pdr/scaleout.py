@@ -88,7 +88,7 @@ from pdr.data.atomic import (
     write_text_atomic,
     write_unit,
 )
-from pdr.data.io import IMU_FILES, read_walk
+from pdr.data.io import IMU_FILES, read_walk, walk_files
 from pdr.data.results import read_stance, write_trajectory
 from pdr.data.walk import Walk
 from pdr.detect.classical import CLASSICAL_DETECTORS
@@ -145,11 +145,6 @@ class WalkJob:
 def is_walk_dir(path: Path) -> bool:
     """Tell whether ``path`` holds ``array.json`` and ``imu.csv`` or ``imu.parquet``."""
     return (path / "array.json").is_file() and any((path / f).is_file() for f in IMU_FILES.values())
-
-
-def walk_files(path: str | Path) -> list[Path]:
-    """The files of the walk format in a walk directory: the tables, array.json, meta.json."""
-    return [Path(path) / name for name in (*IMU_FILES.values(), "array.json", "meta.json")]
 
 
 def find_walks(walks: str | Path | Sequence[str | Path]) -> list[Path]:

@@ -5,9 +5,8 @@ from __future__ import annotations
 import argparse
 
 from pdr.data.atomic import check_output_dir, refuse_overwriting
-from pdr.data.io import write_walk
+from pdr.data.io import walk_files, write_walk
 from pdr.data.pyshoe import read_pyshoe_mat
-from pdr.scaleout import walk_files
 
 HELP = "convert a public dataset's recording into a walk directory (pyshoe .mat)"
 READERS = {"pyshoe": read_pyshoe_mat}

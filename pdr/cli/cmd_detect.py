@@ -8,12 +8,12 @@ from pathlib import Path
 
 from pdr.data import read_walk, write_stance
 from pdr.data.atomic import check_output_file, refuse_overwriting
+from pdr.data.io import walk_files
 from pdr.detect.classical import WINDOW_MODES
 from pdr.detect.postprocess import chain, close_gaps, min_stance
 from pdr.detect.registry import DETECTORS, detect_stance
 from pdr.detect.scores import score_stance
 from pdr.errors import PdrError
-from pdr.scaleout import walk_files
 
 HELP = "detect the stance (zero-velocity) phases of a walk and write stance.csv"
 

@@ -16,12 +16,12 @@ from pdr.data.atomic import (
     refuse_overwriting,
     write_text_atomic,
 )
+from pdr.data.io import walk_files
 from pdr.data.results import T_TOL
 from pdr.data.trajectory import Trajectory
 from pdr.data.walk import Walk
 from pdr.errors import PdrError
 from pdr.metrics import ALIGNMENTS, evaluate
-from pdr.scaleout import walk_files
 
 HELP = "compare DIR/trajectory.csv with the walk's reference: print metrics, write metrics.json"
 

@@ -9,9 +9,8 @@ import numpy as np
 
 from pdr.data.array import load_array
 from pdr.data.atomic import check_output_dir, refuse_overwriting
-from pdr.data.io import write_walk
+from pdr.data.io import walk_files, write_walk
 from pdr.errors import PdrError
-from pdr.scaleout import walk_files
 from pdr.sim.gait import SPEEDS
 from pdr.sim.paths import PATHS
 from pdr.sim.presets import default_biases, simulate_preset

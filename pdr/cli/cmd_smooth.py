@@ -18,6 +18,7 @@ import torch
 from pdr.config import load_config
 from pdr.data import read_walk
 from pdr.data.atomic import MANIFEST, check_output_dir, refuse_overwriting
+from pdr.data.io import walk_files
 from pdr.detect.registry import DETECTORS
 from pdr.errors import PdrError
 from pdr.resources import config_path
@@ -27,7 +28,6 @@ from pdr.scaleout import (
     clean_leftovers,
     is_walk_dir,
     smooth_many,
-    walk_files,
     walk_stance,
     write_outputs,
     write_result_unit,

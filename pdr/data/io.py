@@ -282,6 +282,11 @@ def write_walk(walk: Walk, path: str | Path, fmt: Literal["csv", "parquet"] = "c
             (path / other).unlink(missing_ok=True)
 
 
+def walk_files(path: str | Path) -> list[Path]:
+    """The files of the walk format in a walk directory: the tables, array.json, meta.json."""
+    return [Path(path) / name for name in (*IMU_FILES.values(), "array.json", "meta.json")]
+
+
 def walk_source(path: str | Path) -> Path:
     """The table file (``imu.csv`` or ``imu.parquet``) of the walk directory ``path``."""
     return _imu_file(Path(path))
