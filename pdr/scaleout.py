@@ -339,15 +339,21 @@ class StanceInput:
         weights: ``(T,)`` 0/1 mask, or stance probabilities with ``soft``.
         described: where it came from (``"labels"``, ``"detector shoe"``), for report.json.
         fraction: fraction of samples in stance.
+        soft: whether ``weights`` are probabilities.
     """
 
     weights: np.ndarray
     described: str
     fraction: float
+    soft: bool = False
 
 
 def walk_stance(
-    walk: Walk, stance: str | None, soft: bool, learned_threshold: float | None = None
+    walk: Walk,
+    stance: str | None,
+    soft: bool,
+    learned_threshold: float | None = None,
+    learned_soft: bool = False,
 ) -> StanceInput:
     """Return the stance input of a walk for the smoother (as ``pdr smooth`` picks it).
 
@@ -358,6 +364,8 @@ def walk_stance(
         soft: give the detector's stance probabilities instead of its mask.
         learned_threshold: the threshold of a learned detector (None: its card's); the
             smoother config's ``stance.learned_threshold``. Classical detectors keep theirs.
+        learned_soft: a learned detector gives its probabilities (the smoother config's
+            ``stance.learned_soft``), as ``soft`` does.
 
     Raises:
         PdrError: labels asked for but absent, no stance sample at all, ``soft`` without
@@ -375,6 +383,7 @@ def walk_stance(
         threshold = learned_threshold if is_learned(source) else None
         res = detect_stance(walk, source, threshold=threshold)
         mask, p = res.stance, res.p_stance
+        soft = soft or (learned_soft and is_learned(source))
         described = f"detector {source} (threshold {res.threshold:.4g})"
     if not mask.any():
         raise PdrError(
@@ -383,7 +392,7 @@ def walk_stance(
         )
     if soft and p is None:
         raise PdrError(f"soft stance needs probabilities; {described} gives a 0/1 mask only")
-    return StanceInput(p if soft else mask, described, float(mask.mean()))
+    return StanceInput(p if soft else mask, described, float(mask.mean()), soft)
 
 
 def smoother_report(
@@ -515,7 +524,8 @@ def _smooth_batch(
     for job in batch:
         try:
             walk = read_walk(job.path)
-            stance_input = walk_stance(walk, stance, soft, config.stance.learned_threshold)
+            stance_input = walk_stance(walk, stance, soft, config.stance.learned_threshold,
+                                       config.stance.learned_soft)  # fmt: skip
         except PdrError as e:
             rows[job.name] = _write_row(job, _error_row(job, str(e)))
             continue
@@ -527,7 +537,9 @@ def _smooth_batch(
     start = time.perf_counter()
     try:
         weights = [s.weights for s in stances]
-        results = smooth_api.smooth(walks, weights, config, soft=soft, device=device, dtype=dtype)
+        any_soft = any(s.soft for s in stances)  # a 0/1 mask is the same as weights
+        results = smooth_api.smooth(walks, weights, config, soft=any_soft, device=device,
+                                    dtype=dtype)  # fmt: skip
     except PdrError as e:
         if len(ok) == 1:
             rows[ok[0].name] = _write_row(ok[0], _error_row(ok[0], str(e)))
@@ -549,7 +561,7 @@ def _smooth_batch(
             "reason": result.reason,
             "out_dir": str(job.out),
         }
-        write_outputs(job.out, job.path, result, stance_input, soft, config, row)
+        write_outputs(job.out, job.path, result, stance_input, stance_input.soft, config, row)
         rows[job.name] = row
     return rows
 

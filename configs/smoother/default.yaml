@@ -23,6 +23,7 @@ stance:                    # pseudo-measurements at stance samples, eqs 9-11
   sigma_height: 0.01       # m
   height: zero             # zero (flat floor) | equal (constant within each stance) | off
   learned_threshold: null  # a learned detector's threshold for the smoother (null: the card's)
+  learned_soft: false      # a learned detector's probability as the stance weight (as --soft)
 prior:                     # first state (gauge) and weak priors on the first biases (around 0)
   sigma_position: 1.0e-4   # m
   sigma_yaw: 1.0e-4        # rad

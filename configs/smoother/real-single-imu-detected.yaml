@@ -11,6 +11,12 @@
 # exp35 stopped at max-iterations, with the same errors to 0.1 mm).
 # Use: pdr smooth WALK --stance learned --config configs/smoother/real-single-imu-detected.yaml
 #
+# stance.learned_soft stays false: the shipped detector's probability as a soft weight is far
+# worse than its mask (6 inner-validation walks, pdr.detect.scores.PYSHOE_INNER_VALIDATION,
+# median 0.101 m soft against 0.054 m with the mask at 0.75: python -m pdr.bench.datasets
+# pyshoe --walks inner --config THIS --detector learned [--soft]). It is for detectors trained
+# on the trajectory with soft weights (training/trajectory.py, models/README.md).
+#
 # Chosen on the 30 pyshoe TRAINING walks with the shipped learned detector (threshold 0.65),
 # pyshoe's 2-D ARMSE, median / mean (the validation walks were not used):
 #   real-single-imu.yaml (no robust loss)           0.0680 / 0.1053
@@ -52,7 +58,8 @@ stance:                    # eqs 9-11; the labels come from a detector: the foot
   # equal: p_z constant within each stance phase (one training walk, 2018-02-09-11-16-53,
   # spans 0.65 m of stance heights); off gave the same 2-D ARMSE on all 30 training walks.
   height: equal
-  learned_threshold: 0.75  # a learned detector's stance from p >= 0.75 (header)
+  learned_threshold: 0.75  # a learned detector's stance mask from p >= 0.75 (header)
+  learned_soft: false      # true: a learned detector's probability as the stance weight
 prior:                     # gauge: defaults; biases: small, see the header
   sigma_position: 1.0e-4   # m
   sigma_yaw: 1.0e-4        # rad

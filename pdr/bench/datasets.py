@@ -1,7 +1,8 @@
 """Evaluation on the public real datasets: the smoother and the EKF against the sources' results.
 
-Run it as ``python -m pdr.bench.datasets pyshoe|koroglu [--config FILE] [--walks train|val|all]
-[--rate HZ] [--json OUT]``. It prints one row per walk and the medians, and writes the same as JSON.
+Run it as ``python -m pdr.bench.datasets pyshoe|koroglu [--config FILE]
+[--walks train|val|inner|all] [--rate HZ] [--detector D] [--soft] [--json OUT]``. It prints one
+row per walk and the medians, and writes the same as JSON.
 
 * ``pyshoe``: the 38 VICON walks of ``shared/data/pyshoe_vicon`` (single LORD MicroStrain IMU on
   a shoe, 200 Hz, dense VICON positions), with the stance labels that come with them (pyshoe's
@@ -9,7 +10,8 @@ Run it as ``python -m pdr.bench.datasets pyshoe|koroglu [--config FILE] [--walks
   ARMSE (:func:`pdr.metrics.armse_2d`), beside the walk's ``source_best_error_m`` (pyshoe's
   ZUPT-EKF with the same per-trial tuned detector). ``--walks`` picks
   :data:`pdr.detect.scores.PYSHOE_TRAIN` (30 walks), :data:`~pdr.detect.scores.PYSHOE_VALIDATION`
-  (8) or all.
+  (8), :data:`~pdr.detect.scores.PYSHOE_INNER_VALIDATION` (``inner``: 6 of the training walks,
+  for model selection) or all.
 * ``koroglu``: the 5 hallway walks of ``shared/data/koroglu_gx5_raw`` (single GX5-25, no stance
   labels, footprint positions at stride ends only). Stance from ``--detector`` (default
   ``learned``). Metric: RMSE at the footprints after SE(2) alignment (``ate_rmse_2d_m`` of
@@ -23,7 +25,7 @@ Both estimators get the same stance mask. The smoother solves walks in batches o
 JSON (schema ``"pdr-datasets/1"``)::
 
     {"schema": "pdr-datasets/1", "dataset": str, "walks": str, "config": str | null,
-     "detector": str | null, "rate_hz": float | null,
+     "detector": str | null, "rate_hz": float | null, "soft": bool,
      "rows": [{"walk": str, "duration_s": float, "stance_frac": float,
         "smoother_m": float | null, "ekf_m": float | null, "source_m": float | null,
         "metric": "armse_2d_m" | "ate_rmse_2d_m", "iterations": int, "status": str,
@@ -50,7 +52,13 @@ from pdr.data.io import read_walk
 from pdr.data.resample import resample
 from pdr.data.walk import Walk
 from pdr.detect.registry import detect_stance, is_learned
-from pdr.detect.scores import PYSHOE_TRAIN, PYSHOE_VALIDATION, PYSHOE_WALKS, stride_recall
+from pdr.detect.scores import (
+    PYSHOE_INNER_VALIDATION,
+    PYSHOE_TRAIN,
+    PYSHOE_VALIDATION,
+    PYSHOE_WALKS,
+    stride_recall,
+)
 from pdr.ekf import ekf_trajectory
 from pdr.metrics import evaluate
 from pdr.resources import project_root
@@ -68,9 +76,13 @@ def data_root() -> Path:
 
 
 def walk_names(dataset: str, walks: str = "all", root: Path | None = None) -> list[str]:
-    """Directory names of a dataset's walks; ``walks`` is ``train``, ``val`` or ``all``."""
+    """Directory names of a dataset's walks; ``walks`` is ``train``, ``val``, ``inner`` or ``all``.
+
+    ``inner``: the inner validation split of the training walks (model selection).
+    """
     if dataset == "pyshoe":
-        return list({"train": PYSHOE_TRAIN, "val": PYSHOE_VALIDATION, "all": PYSHOE_WALKS}[walks])
+        return list({"train": PYSHOE_TRAIN, "val": PYSHOE_VALIDATION, "all": PYSHOE_WALKS,
+                     "inner": PYSHOE_INNER_VALIDATION}[walks])  # fmt: skip
     if walks != "all":
         raise ValueError(f"{dataset} has no train/val split; use --walks all")
     return sorted(p.name for p in ((root or data_root()) / _DIRS[dataset]).iterdir() if p.is_dir())
@@ -85,13 +97,22 @@ def load_walks(dataset: str, names: Sequence[str], root: Path | None = None) -> 
 
 
 def stance_masks(
-    walks: Sequence[Walk], detector: str | None, learned_threshold: float | None = None
+    walks: Sequence[Walk],
+    detector: str | None,
+    learned_threshold: float | None = None,
+    soft: bool = False,
 ) -> list[np.ndarray]:
-    """The walks' labels (``detector`` None) or a detector's masks (learned: at the threshold)."""
+    """The walks' labels (``detector`` None) or a detector's stance, per walk.
+
+    A learned detector's mask is at ``learned_threshold``; with ``soft`` its probabilities.
+    """
     if detector is None:
         return [np.asarray(w.stance, dtype=bool) for w in walks]
+    if soft and not is_learned(detector):
+        raise ValueError(f"soft stance needs a learned detector's probabilities, not {detector!r}")
     threshold = learned_threshold if is_learned(detector) else None
-    return [detect_stance(w, detector, threshold=threshold).stance for w in walks]
+    dets = [detect_stance(w, detector, threshold=threshold) for w in walks]
+    return [d.p_stance.astype(np.float64) if soft else d.stance for d in dets]
 
 
 def _metric(walk: Walk, p_l: np.ndarray, metric: str, traj) -> float | None:
@@ -106,15 +127,17 @@ def run_smoother(
     config: SmootherConfig,
     metric: str,
     batch_size: int = 8,
+    soft: bool = False,
 ) -> list[dict]:
     """Smooth the walks in batches of similar length; per walk its error, iterations, status.
 
     Args:
         walks: the walks (one geometry).
-        stances: ``(T,)`` bool per walk.
+        stances: ``(T,)`` bool per walk, or with ``soft`` stance probabilities.
         config: the smoother's settings.
         metric: a key of :func:`pdr.metrics.evaluate`'s dict.
         batch_size: walks per :func:`pdr.smooth.api.smooth` call.
+        soft: weight the pseudo-measurements by the probabilities (``smooth(soft=True)``).
 
     Returns:
         One dict per walk, in the order given: ``smoother_m``, ``iterations``, ``status``,
@@ -125,7 +148,7 @@ def run_smoother(
     for start in range(0, len(order), batch_size):
         idx = order[start : start + batch_size]
         t0 = time.perf_counter()
-        res = smooth([walks[i] for i in idx], [stances[i] for i in idx], config)
+        res = smooth([walks[i] for i in idx], [stances[i] for i in idx], config, soft=soft)
         wall = time.perf_counter() - t0
         for i, r in zip(idx, res, strict=True):
             traj = r.trajectory
@@ -138,11 +161,16 @@ def run_smoother(
     return out
 
 
-def run_ekf(walks: Sequence[Walk], stances: Sequence[np.ndarray], metric: str) -> list[float]:
-    """The EKF's error on every walk (:func:`pdr.ekf.ekf_trajectory`, default settings)."""
+def run_ekf(
+    walks: Sequence[Walk], stances: Sequence[np.ndarray], metric: str, soft: bool = False
+) -> list[float]:
+    """The EKF's error on every walk (:func:`pdr.ekf.ekf_trajectory`, default settings).
+
+    With ``soft`` the stances are weights in [0, 1].
+    """
     out = []
     for w, s in zip(walks, stances, strict=True):
-        traj = ekf_trajectory(w, s)
+        traj = ekf_trajectory(w, s, soft=soft)
         out.append(_metric(w, traj.p_l, metric, traj))
     return out
 
@@ -161,6 +189,7 @@ def evaluate_dataset(
     root: Path | None = None,
     names: Sequence[str] | None = None,
     rate_hz: float | None = None,
+    soft: bool = False,
 ) -> dict:
     """Smoother, EKF and source on a dataset's walks (the JSON of the module docstring).
 
@@ -174,6 +203,10 @@ def evaluate_dataset(
         names: walk directory names, overriding ``walks``.
         rate_hz: resample every walk to this rate first (:func:`pdr.data.resample.resample`,
             anti-aliased): how the estimators fare on a slower or faster sensor.
+        soft: (or the config's ``stance.learned_soft`` with a learned detector) weight both
+            estimators' pseudo-measurements by the learned detector's
+            probability (EKF: noise ``R / p``; smoother: residuals × √p) instead of its mask;
+            ``stance_frac`` and the stride recall use the mask at the threshold.
     """
     if dataset == "koroglu" and detector is None:
         detector = "learned"
@@ -182,12 +215,14 @@ def evaluate_dataset(
     if rate_hz is not None:
         ws = [resample(w, rate_hz) for w in ws]
     cfg = config or SmootherConfig()
-    stances = stance_masks(ws, detector, cfg.stance.learned_threshold)
+    soft = soft or bool(cfg.stance.learned_soft and detector and is_learned(detector))
+    stances = stance_masks(ws, detector, cfg.stance.learned_threshold, soft)
     metric = METRIC[dataset]
-    sm = run_smoother(ws, stances, cfg, metric, batch_size)
-    ek = run_ekf(ws, stances, metric)
+    sm = run_smoother(ws, stances, cfg, metric, batch_size, soft)
+    ek = run_ekf(ws, stances, metric, soft)
+    masks = stance_masks(ws, detector, cfg.stance.learned_threshold) if soft else stances
     rows = []
-    for name, w, s, r, e in zip(names, ws, stances, sm, ek, strict=True):
+    for name, w, s, r, e in zip(names, ws, masks, sm, ek, strict=True):
         src = w.meta.get("source_best_error_m")
         rows.append({"walk": w.name, "duration_s": w.duration, "stance_frac": float(s.mean()),
                      **r, "ekf_m": e, "source_m": src, "metric": metric})  # fmt: skip
@@ -197,7 +232,7 @@ def evaluate_dataset(
             rows[-1].update(strides_found=found, strides_total=total)
     median = {k: _median([r[k] for r in rows]) for k in ("smoother_m", "ekf_m", "source_m")}
     return {"schema": "pdr-datasets/1", "dataset": dataset, "walks": walks, "detector": detector,
-            "rate_hz": rate_hz, "rows": rows, "median": median}  # fmt: skip
+            "rate_hz": rate_hz, "soft": soft, "rows": rows, "median": median}  # fmt: skip
 
 
 def stride_times(dataset: str, name: str, root: Path | None = None) -> np.ndarray | None:
@@ -243,15 +278,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pdr.bench.datasets", description=__doc__)
     ap.add_argument("dataset", choices=sorted(METRIC))
     ap.add_argument("--config", type=Path, help="smoother YAML (default: defaults)")
-    ap.add_argument("--walks", choices=("train", "val", "all"), default="all")
+    ap.add_argument("--walks", choices=("train", "val", "inner", "all"), default="all")
     ap.add_argument("--detector", help="stance detector instead of the labels")
     ap.add_argument("--batch-size", type=int, default=8)
     ap.add_argument("--rate", type=float, metavar="HZ", help="resample the walks to HZ first")
+    ap.add_argument(
+        "--soft",
+        action="store_true",
+        help="weight the pseudo-measurements by the learned detector's probability",
+    )
     ap.add_argument("--json", type=Path, help="write the result here")
     args = ap.parse_args(argv)
     cfg = load_config(SmootherConfig, args.config)
     result = evaluate_dataset(args.dataset, args.walks, cfg, args.detector, args.batch_size,
-                              rate_hz=args.rate)  # fmt: skip
+                              rate_hz=args.rate, soft=args.soft)  # fmt: skip
     result["config"] = None if args.config is None else str(args.config)
     print(format_table(result))
     if args.json is not None:

@@ -53,7 +53,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--soft", action="store_true",
-        help="weight the pseudo-measurements by the stance probability (needs p_stance)",
+        help="weight the pseudo-measurements by the stance probability (needs p_stance; EKF: "
+        "noise R/p). The config key stance.learned_soft does it for a learned detector",
     )  # fmt: skip
     parser.add_argument("--config", help="smoother YAML (default: configs/smoother/default.yaml)")
     parser.add_argument("--method", choices=("smoother", "ekf"), default="smoother")
@@ -153,19 +154,21 @@ def run(args: argparse.Namespace) -> int:
     refuse_overwriting(outputs, _inputs(args))
     clean_leftovers([out])
     walk = read_walk(walk_path)
-    stance = walk_stance(walk, args.stance, args.soft, cfg.stance.learned_threshold)
+    stance = walk_stance(walk, args.stance, args.soft, cfg.stance.learned_threshold,
+                         cfg.stance.learned_soft)  # fmt: skip
     if args.method == "ekf":
         from pdr.ekf import ekf_trajectory
 
-        traj = ekf_trajectory(walk, stance.weights > 0.5, gravity=walk.gravity(cfg.gravity))
+        weights = stance.weights if stance.soft else stance.weights > 0.5
+        traj = ekf_trajectory(walk, weights, gravity=walk.gravity(cfg.gravity), soft=stance.soft)
         report = {"walk": str(walk_path), "method": "ekf", "stance": stance.described,
                   "stance_fraction": stance.fraction, "status": "filtered"}  # fmt: skip
         write_result_unit(out, traj, report)
         status = 0
     else:
-        (res,) = smooth([walk], [stance.weights], cfg, soft=args.soft, device=args.device,
+        (res,) = smooth([walk], [stance.weights], cfg, soft=stance.soft, device=args.device,
                         callback=_progress)  # fmt: skip
-        write_outputs(out, walk_path, res, stance, args.soft, cfg)
+        write_outputs(out, walk_path, res, stance, stance.soft, cfg)
         for name, c in res.robust.items():
             if c["overruled"]:
                 print(f"pdr smooth: the robust loss overruled {c['overruled']} of {c['rows']} "

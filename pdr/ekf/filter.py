@@ -348,13 +348,20 @@ def run_ekf(
     stance: torch.Tensor,
     gravity: float = 9.81,
     config: EkfConfig | None = None,
+    soft: bool = False,
 ) -> EkfResult:
     """Run the ZUPT-aided error-state EKF on B walks at once.
+
+    A stance pseudo-measurement of weight ``w`` has the noise covariance ``R / w``: the update
+    is ``S = w H P Hᵀ + R``, ``Kᵀ = w S⁻¹ H P`` (``w = 1`` the usual one, ``w = 0`` none), the
+    same as :mod:`pdr.ekf.differentiable`.
 
     Args:
         batch: B walks of one array, ``(B, T, K, 3)`` readings in S_i; padding is ignored.
         stance: ``(B, T)`` bool, True where the foot is at rest (pseudo-measurements applied);
-            a floating tensor (probabilities) is thresholded at 0.5.
+            a floating tensor (probabilities) is thresholded at 0.5, or with ``soft`` clipped to
+            [0, 1] and used as the weights ``w``.
+        soft: use floating ``stance`` as weights instead of thresholding it.
         gravity: m/s², local gravity magnitude (pass the walk's meta.json ``gravity``).
         config: noise model and options; None uses the :class:`EkfConfig` defaults.
 
@@ -370,7 +377,12 @@ def run_ekf(
         raise ValueError(f"stance has shape {tuple(stance.shape)}, the batch {(n_b, n_t)}")
     st = stance.detach().cpu().numpy()
     real = np.arange(n_t)[None, :] < lengths[:, None]
-    zv = (st > 0.5 if np.issubdtype(st.dtype, np.floating) else st.astype(bool)) & real
+    if soft and np.issubdtype(st.dtype, np.floating):
+        weight = np.where(real, np.clip(np.nan_to_num(st.astype(np.float64)), 0.0, 1.0), 0.0)
+    else:
+        weight = ((st > 0.5 if np.issubdtype(st.dtype, np.floating) else st.astype(bool))
+                  & real).astype(np.float64)  # fmt: skip
+    zv = weight > 0.5
     dts = np.diff(t, axis=1)[..., None]  # (B, T-1, 1), 0 on padding
     g_l = np.array([0.0, 0.0, -gravity])
 
@@ -380,8 +392,8 @@ def run_ekf(
     )
     q_k = dts * q_c  # (B, T-1, 15)
     h, r_meas = _stance_model(cfg)
-    any_zv = zv.any(0)
-    zv_f = zv.astype(np.float64)[..., None, None]
+    any_zv = (weight > 0).any(0)
+    w_f = weight[..., None, None]
 
     # Nominal state x = (p_l, v_l, b_g, b_a), zero at the start, and R_lb.
     x = np.zeros((n_b, 12))
@@ -407,7 +419,8 @@ def run_ekf(
         if any_zv[k]:
             y = -_stance_prediction(x, omega_m[:, k], cfg)  # innovation 0 − h(x̂)
             hp = h @ cov  # (B, m, 15)
-            gain_t = np.linalg.solve(hp @ h.T + r_meas, hp) * zv_f[:, k]  # Kᵀ = S⁻¹ H P
+            w = w_f[:, k]
+            gain_t = w * np.linalg.solve(w * (hp @ h.T) + r_meas, hp)  # Kᵀ = w S⁻¹ H P
             x, rot = _inject(x, rot, (y[:, None, :] @ gain_t)[:, 0])
             cov = cov - hp.transpose(0, 2, 1) @ gain_t
             cov = 0.5 * (cov + cov.transpose(0, 2, 1))
@@ -453,12 +466,15 @@ def ekf_trajectory(
     stance: np.ndarray,
     gravity: float | None = None,
     config: EkfConfig | None = None,
+    soft: bool = False,
 ) -> Trajectory:
     """Run the EKF on one walk and return its :class:`Trajectory` (``pdr smooth --method ekf``).
 
     Args:
         walk: the walk (K sensors).
-        stance: ``(T,)`` bool stance mask.
+        stance: ``(T,)`` bool stance mask, or with ``soft`` stance weights in [0, 1] (the
+            trajectory's ``stance`` column is then ``weight > 0.5``).
+        soft: ``stance`` holds weights (:func:`run_ekf` ``soft``).
         gravity: m/s²; None uses the walk's meta.json ``gravity`` (default 9.81).
         config: EKF options; None uses the defaults.
 
@@ -466,11 +482,12 @@ def ekf_trajectory(
         The trajectory with biases mapped to each sensor frame, ``b_S,i = R_SB,i b_B``, and the
         marginal σ columns ``std_px..z``, ``std_yaw``, ``std_bg{i}_x..z``, ``std_ba{i}_x..z``.
     """
-    stance = np.asarray(stance, dtype=bool)
-    if stance.shape != (walk.n_samples,):
-        raise ValueError(f"stance has shape {stance.shape}, the walk has {walk.n_samples} samples")
+    weight = np.asarray(stance, dtype=np.float64 if soft else bool)
+    if weight.shape != (walk.n_samples,):
+        raise ValueError(f"stance has shape {weight.shape}, the walk has {walk.n_samples} samples")
+    stance = weight > 0.5 if soft else weight
     g = walk.gravity() if gravity is None else gravity
-    res = run_ekf(to_batch([walk]), torch.from_numpy(stance)[None], gravity=g, config=config)
+    res = run_ekf(to_batch([walk]), torch.from_numpy(weight)[None], g, config, soft=soft)
     r_sb = walk.array.r_sb
     std = {f"std_p{a}": res.std_p[0, :, j].numpy() for j, a in enumerate("xyz")}
     std["std_yaw"] = res.std_yaw[0].numpy()

@@ -90,6 +90,10 @@ class StanceModel:
             model card's threshold. The smoother's best operating point can differ from the
             detector's best per-sample F1 (``real-single-imu-detected.yaml``). Applied where
             the stance mask is made (``pdr smooth``, :func:`pdr.scaleout.walk_stance`).
+        learned_soft: where the stance comes from a learned detector, weight the stance
+            pseudo-measurements by its probability (as ``pdr smooth --soft``) instead of using
+            its mask at ``learned_threshold``: for a model trained on the trajectory with soft
+            weights (``training/trajectory.py``). Labels and classical detectors stay masks.
     """
 
     sigma_velocity: float = 0.003
@@ -98,6 +102,7 @@ class StanceModel:
     sigma_height: float = 0.01
     height: HeightMode = "zero"
     learned_threshold: float | None = None
+    learned_soft: bool = False
 
     def __post_init__(self) -> None:
         _check_positive(self)

@@ -199,3 +199,27 @@ def test_dead_sensor_is_dropped_and_reported(walk_dir, tmp_path, capsys):
     traj = read_trajectory(out / "trajectory.csv")
     assert np.isnan(traj.b_g[:, 1]).all() and np.isnan(traj.b_a[:, 1]).all()
     assert np.isfinite(traj.b_g[:, [0, 2, 3]]).all() and np.isfinite(traj.p_l).all()
+
+
+@pytest.mark.parametrize("method", ["smoother", "ekf"])
+def test_config_learned_soft_weights_a_learned_detector_but_keeps_labels_a_mask(
+    walk_dir, tmp_path, method
+):
+    _, path = walk_dir
+    cfg = tmp_path / "soft.yaml"
+    cfg.write_text("stance:\n  learned_soft: true\nsolver:\n  max_iterations: 3\n")
+    runs = {}
+    for stance in ("learned", "labels"):
+        out = tmp_path / f"{method}-{stance}"
+        args = ["smooth", str(path), "--stance", stance, "--config", str(cfg), "--method", method]
+        assert main([*args, "--out", str(out)]) in (0, 3)
+        runs[stance] = out
+    if method == "smoother":
+        assert json.loads((runs["learned"] / "report.json").read_text())["soft"] is True
+        assert json.loads((runs["labels"] / "report.json").read_text())["soft"] is False
+    soft = tmp_path / f"{method}-flag"
+    assert main(["smooth", str(path), "--stance", "learned", "--soft", "--max-iter", "3",
+                 "--method", method, "--out", str(soft)]) in (0, 3)  # fmt: skip
+    a = read_trajectory(runs["learned"] / "trajectory.csv").p_l
+    b = read_trajectory(soft / "trajectory.csv").p_l
+    np.testing.assert_allclose(a, b, atol=1e-9)  # the config key is the --soft flag

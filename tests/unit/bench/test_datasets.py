@@ -71,3 +71,18 @@ def test_koroglu_stride_times_and_recall(shared_data):
            "strides_found": found, "strides_total": total}  # fmt: skip
     table = datasets.format_table({"rows": [row], "median": {"smoother_m": 0.1, "ekf_m": 0.2}})
     assert table.count(f"{found}/{total}") == 2
+
+
+def test_soft_stance_is_the_learned_probability_and_weighs_both_estimators(shared_data):
+    (walk,) = datasets.load_walks("pyshoe", [WALK], shared_data)
+    walk = crop(walk, 0.0, 6.0)
+    (p,) = datasets.stance_masks([walk], "learned", soft=True)
+    (mask,) = datasets.stance_masks([walk], "learned", learned_threshold=0.5)
+    assert p.dtype == np.float64 and 0 <= p.min() < 0.5 < p.max() <= 1
+    np.testing.assert_array_equal(p >= 0.5, mask)
+    (hard,) = datasets.run_ekf([walk], [mask], "armse_2d_m")
+    (as_weights,) = datasets.run_ekf([walk], [mask.astype(float)], "armse_2d_m", soft=True)
+    (soft,) = datasets.run_ekf([walk], [p], "armse_2d_m", soft=True)
+    assert as_weights == hard and soft != hard and math.isfinite(soft)
+    with pytest.raises(ValueError, match="learned"):
+        datasets.stance_masks([walk], "shoe", soft=True)
