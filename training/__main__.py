@@ -1,4 +1,7 @@
-"""``python -m training fit --config …`` (LightningCLI) | ``export …`` | ``latency …``.
+"""``python -m training fit|trajectory|export|latency|downstream …``: train and ship detectors.
+
+``fit`` trains on the labels (LightningCLI), ``trajectory`` fine-tunes on the trajectory
+(``training/trajectory.py``), ``export`` writes the ONNX model and its card.
 
 ``fit``/``validate``/… go to LightningCLI, which needs the ``train`` extra (lightning, onnx,
 ``jsonargparse[signatures]``). Relative paths in a config (``runs/tcn``, …) are relative to the
@@ -26,6 +29,13 @@ def missing_requirements() -> list[str]:
     return [str(r) for r in map(RequirementCache, TRAIN_REQUIREMENTS) if not r]
 
 
+def torch_threads() -> None:
+    """Run torch on ``PDR_TRAIN_THREADS`` CPU threads (default 1)."""
+    import torch
+
+    torch.set_num_threads(int(os.environ.get("PDR_TRAIN_THREADS", "1")))
+
+
 def main(argv: list[str] | None = None) -> int:
     """Dispatch to the export, latency and downstream tools, or LightningCLI."""
     args = sys.argv[1:] if argv is None else argv
@@ -45,17 +55,21 @@ def main(argv: list[str] | None = None) -> int:
         from training.latency import main as latency_main
 
         return latency_main(args[1:])
+    if args and args[0] == "trajectory":
+        from training.trajectory import main as trajectory_main
+
+        torch_threads()
+        return trajectory_main(args[1:])
     if args and args[0] == "downstream":
         from training.downstream import main as downstream_main
 
         return downstream_main(args[1:])
-    import torch
     from lightning.pytorch.cli import LightningCLI
 
     from training.data import StanceDataModule
     from training.model import StanceDetectorModule
 
-    torch.set_num_threads(int(os.environ.get("PDR_TRAIN_THREADS", "1")))
+    torch_threads()
     LightningCLI(  # argv None: LightningCLI reads sys.argv itself
         StanceDetectorModule, StanceDataModule, args=argv,
         save_config_kwargs={"overwrite": True},

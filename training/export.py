@@ -12,7 +12,9 @@ that minimizes the median over them of the EKF's 2-D ARMSE against VICON
 (:func:`training.downstream.ekf_threshold`: what the detector is for). The validation metrics in
 the card are then those of the exported file in onnxruntime on the fixed validation walks at that
 threshold (means over walks and per walk, :func:`pdr.detect.scores.score_stance`), and on
-held-out simulated walks per path and speed.
+held-out simulated walks per path and speed, with the reliability curve and expected calibration
+error of the validation walks' probabilities against their labels
+(:func:`pdr.detect.scores.calibration`).
 
 A checkpoint is data, never code: it is unpickled weights-only (tensors, plain containers and
 numbers, and the data module's :data:`CHECKPOINT_GLOBALS`); one that needs anything else (an
@@ -36,7 +38,7 @@ import torch
 from pdr.data.atomic import atomic_path, write_text_atomic
 from pdr.detect.features import FEATURE_NAMES
 from pdr.detect.onnx_detector import OnnxStanceDetector, sha256_file
-from pdr.detect.scores import best_threshold
+from pdr.detect.scores import best_threshold, calibration
 from pdr.errors import PdrError
 from training.data import Augment, LabelledWalk, SimSpec, StanceDataModule, split_walk_dirs
 from training.metrics import mean_scores, walk_scores
@@ -176,6 +178,8 @@ def main(argv: list[str] | None = None) -> int:
     card_path = out.with_suffix(".json")
     export_onnx(module.net, out, args.opset)
     card = build_card(module, data, hparams, out, args.opset, 0.5, ckpt.get("train_time_s"))
+    if "trajectory_training" in ckpt:  # fine-tuned by python -m training trajectory
+        card["trajectory_training"] = ckpt["trajectory_training"]
     write_text_atomic(card_path, json.dumps(card, indent=1))
 
     dm.setup("validate")
@@ -208,12 +212,14 @@ def main(argv: list[str] | None = None) -> int:
         }
 
     train = scores(real_train, p_train)
-    val = scores(dm.val_walks, predict_walks(det, dm.val_walks))
+    p_val = predict_walks(det, dm.val_walks)
+    val = scores(dm.val_walks, p_val)
     card["train_metrics"] = mean_scores(list(train.values()))
     card["validation"] = {
         "walks": [w.name for w in dm.val_walks],
         "mean_over_walks": mean_scores(list(val.values())),
         "per_walk": val,
+        "calibration": calibration(p_val, [w.stance for w in dm.val_walks]),
     }
     sim = dm.held_out_simulated()
     if sim:

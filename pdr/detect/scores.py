@@ -11,6 +11,8 @@ within :data:`STRIDE_TOLERANCE_S` of it.
 
 ``PYSHOE_VALIDATION`` fixes the split of the 38 pyshoe VICON walks used for every detector
 comparison in pdr: the walks at positions 0, 5, 10, …, 35 of the sorted directory names.
+Calibration (:func:`calibration`): the reliability curve bins the predicted probabilities; the
+expected calibration error is the count-weighted mean over bins of |mean p − stance fraction|.
 """
 
 from __future__ import annotations
@@ -45,6 +47,9 @@ STRIDE_TOLERANCE_S = 0.1
 PYSHOE_VALIDATION: tuple[str, ...] = PYSHOE_WALKS[::5]
 #: Training walks: the other 30.
 PYSHOE_TRAIN: tuple[str, ...] = tuple(n for n in PYSHOE_WALKS if n not in PYSHOE_VALIDATION)
+#: The inner validation split of the 30 training walks (every fifth from the third): model
+#: selection of the trajectory fine-tuning (``training/trajectory.py``); never trained on there.
+PYSHOE_INNER_VALIDATION: tuple[str, ...] = PYSHOE_TRAIN[2::5]
 
 
 @dataclass(frozen=True)
@@ -223,3 +228,31 @@ def best_threshold(
     f1 = f1_curve(scores, labels, grid, stance_below=stance_below)
     i = int(np.argmax(f1))
     return ThresholdChoice(threshold=float(grid[i]), mean_f1=float(f1[i]), grid=grid, f1=f1)
+
+
+def calibration(probs: Sequence[np.ndarray], labels: Sequence[np.ndarray], bins: int = 10) -> dict:
+    """Reliability curve and expected calibration error (ECE) of stance probabilities.
+
+    Args:
+        probs: per walk ``(T,)`` P(stance) in [0, 1].
+        labels: per walk ``(T,)`` bool stance labels.
+        bins: equal-width probability bins over [0, 1].
+
+    Returns:
+        ``{"ece": float, "bins": [{"p_mean", "stance_fraction", "count"}, …]}`` over the pooled
+        samples (bins without samples left out).
+    """
+    p = np.concatenate([np.asarray(x, dtype=np.float64) for x in probs])
+    y = np.concatenate([np.asarray(x, dtype=bool) for x in labels])
+    if p.shape != y.shape:
+        raise ValueError(f"probabilities {p.shape} and labels {y.shape} differ in length")
+    idx = np.minimum((np.clip(p, 0.0, 1.0) * bins).astype(int), bins - 1)
+    out, ece = [], 0.0
+    for b in range(bins):
+        sel = idx == b
+        n = int(sel.sum())
+        if n:
+            pm, frac = float(p[sel].mean()), float(y[sel].mean())
+            ece += n * abs(pm - frac)
+            out.append({"p_mean": pm, "stance_fraction": frac, "count": n})
+    return {"ece": ece / max(p.size, 1), "bins": out}

@@ -98,3 +98,19 @@ def test_stride_recall_counts_strides_with_stance_nearby():
     assert stride_recall(t, stance, np.array([1.25, 1.35, 5.0, 7.0])) == (2, 4)
     assert stride_recall(t, stance, np.array([1.35]), tolerance=0.2) == (1, 1)
     assert stride_recall(t, np.zeros(1000, dtype=bool), np.array([1.0, 2.0])) == (0, 2)
+
+
+def test_calibration_is_zero_when_the_stance_fraction_is_the_probability_and_one_when_wrong():
+    from pdr.detect.scores import calibration
+
+    rng = np.random.default_rng(0)
+    p = rng.uniform(0, 1, 200_000)
+    cal = calibration(
+        [p[:1000], p[1000:]],
+        [rng.uniform(0, 1, 1000) < p[:1000], rng.uniform(0, 1, p.size - 1000) < p[1000:]],
+    )
+    assert cal["ece"] < 0.01
+    assert sum(b["count"] for b in cal["bins"]) == p.size and len(cal["bins"]) == 10
+    assert calibration([np.ones(5)], [np.zeros(5, bool)])["ece"] == 1.0
+    with pytest.raises(ValueError, match="differ in length"):
+        calibration([np.ones(5)], [np.zeros(4, bool)])
