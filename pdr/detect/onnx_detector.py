@@ -10,6 +10,9 @@ The network is causal: its output at sample ``t`` is the probability of stance a
 stance decision is ready ``lookahead`` samples after its sample arrived (the latency in the card),
 and :class:`StanceStream` reproduces the whole-sequence output chunk by chunk by carrying a tail
 of raw samples (for the features) and of features (for the network's receptive field).
+:class:`ResampledStanceStream` streams readings at any other rate or with irregular time stamps
+(causal anti-aliasing and interpolation onto the model's grid and back); both state their
+``latency_s``.
 
 This module takes arrays, never a :class:`pdr.data.walk.Walk` (that module imports torch).
 """
@@ -165,9 +168,20 @@ class OnnxStanceDetector:
         p_u = self.predict_proba(t_u, interp(gyr), interp(acc), r_sb, gravity=gravity)
         return np.interp(t, t_u, p_u).astype(np.float32)
 
-    def stream(self, r_sb: np.ndarray, gravity: float | None = None) -> StanceStream:
-        """Start a streaming detector for readings at the model's rate (:class:`StanceStream`)."""
-        return StanceStream(self, r_sb, gravity)
+    def stream(
+        self, r_sb: np.ndarray, gravity: float | None = None, rate_hz: float | None = None
+    ) -> StanceStream | ResampledStanceStream:
+        """Start a streaming detector for readings at ``rate_hz`` (Hz; None: the model's rate).
+
+        Within :data:`RATE_TOLERANCE` of the model's rate (or None): a :class:`StanceStream`
+        (readings taken as uniform at the model's rate); otherwise a
+        :class:`ResampledStanceStream`, which takes time stamps. Both state ``latency_s``.
+        """
+        if rate_hz is None or abs(rate_hz / self.rate_hz - 1.0) <= RATE_TOLERANCE:
+            return StanceStream(self, r_sb, gravity)
+        if not (np.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"rate_hz must be a positive number of Hz, got {rate_hz}")
+        return ResampledStanceStream(self, r_sb, gravity, float(rate_hz))
 
 
 class StanceStream:
@@ -177,6 +191,10 @@ class StanceStream:
     sample but the last ``lookahead`` seen so far); :meth:`flush` ends the walk and returns the
     rest. Concatenated, the outputs equal :meth:`OnnxStanceDetector.predict_proba` on the whole
     walk. Readings are assumed to be at the model's rate (no time stamps are checked here).
+
+    Attributes:
+        latency_s: s, ``lookahead / rate_hz``: a sample's probability is out once the
+            ``lookahead`` samples after it have been pushed.
     """
 
     def __init__(self, detector: OnnxStanceDetector, r_sb: np.ndarray, gravity: float | None):
@@ -189,6 +207,7 @@ class StanceStream:
         self._feat = np.zeros((0, len(detector.card["features"])), dtype=np.float32)
         self._skip = detector.lookahead  # outputs that belong to samples before the first
         self._closed = False
+        self.latency_s = detector.lookahead / detector.rate_hz
 
     def _emit(self, new_features: np.ndarray) -> np.ndarray:
         n = new_features.shape[0]
@@ -218,3 +237,272 @@ class StanceStream:
         self._closed = True
         pad = np.zeros((self._det.lookahead, self._feat.shape[1]), dtype=np.float32)
         return self._emit(pad)
+
+
+AA_ORDER = 4
+"""Order of the causal Butterworth anti-aliasing low-pass of :class:`ResampledStanceStream`."""
+AA_CUTOFF = 0.8
+"""Its -3 dB cutoff as a fraction of the model's Nyquist frequency (80 Hz for a 200-Hz model)."""
+
+
+def _lerp(t: np.ndarray, x: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, int]:
+    """Rows of ``x (n, C)`` at times ``t (n,)`` interpolated linearly at increasing ``q``.
+
+    Beyond ``t[-1]`` the last row is held. A value with a nonzero weight on a missing (NaN)
+    row is NaN. Also returns the left neighbour of ``q[-1]`` (earlier rows are no longer
+    needed for later queries).
+    """
+    if len(t) == 1:
+        return np.repeat(x, len(q), axis=0), 0
+    i = np.clip(np.searchsorted(t, q, side="right") - 1, 0, len(t) - 2)
+    w = np.clip((q - t[i]) / (t[i + 1] - t[i]), 0.0, 1.0)[:, None]
+    x0, x1 = x[i], x[i + 1]
+    out = np.where(w == 0, x0, np.where(w == 1, x1, x0 + w * (x1 - x0)))
+    return out, int(i[-1]) if len(q) else 0
+
+
+class _Samples:
+    """A queue of samples ``(t_k, x_k)`` answering interpolation queries at increasing times.
+
+    A query at ``q`` is answered once a sample at ``t >= q`` is in (``flush``: at once), so an
+    answer never depends on samples pushed later: it is final.
+    """
+
+    def __init__(self, channels: int):
+        self.t = np.zeros(0)
+        self.x = np.zeros((0, channels))
+
+    @property
+    def last(self) -> float:
+        """Time of the latest sample (-inf before the first)."""
+        return float(self.t[-1]) if len(self.t) else -np.inf
+
+    def add(self, t: np.ndarray, x: np.ndarray) -> None:
+        self.t = np.concatenate([self.t, t])
+        self.x = np.concatenate([self.x, x])
+
+    def at(self, q: np.ndarray) -> np.ndarray:
+        """Interpolate at ``q`` (every one ``<= last`` unless the stream ended)."""
+        if len(q) == 0:
+            return np.zeros((0, self.x.shape[1]))
+        out, keep = _lerp(self.t, self.x, q)
+        self.t, self.x = self.t[keep:], self.x[keep:]
+        return out
+
+
+class _Grid:
+    """The uniform times ``t0 + n / rate`` (s), handed out in order."""
+
+    def __init__(self, t0: float, rate: float):
+        self.t0, self.rate, self.n = t0, rate, 0
+
+    def until(self, last: float) -> np.ndarray:
+        """The next times ``<= last``."""
+        if not np.isfinite(last):
+            return np.zeros(0)
+        m = np.arange(self.n, max(int(np.ceil((last - self.t0) * self.rate)) + 2, self.n))
+        tau = self.t0 + m / self.rate
+        tau = tau[tau <= last]
+        self.n += len(tau)
+        return tau
+
+
+class _CausalLowPass:
+    """Causal Butterworth low-pass of uniform samples, its low-frequency delay taken out.
+
+    The output for input ``m`` is the filter's output after input ``m + delay`` (``delay`` =
+    the filter's group delay at 0 Hz in samples, rounded), so gait-band signals stay aligned
+    with their time stamps at a look-ahead of ``delay`` samples. Missing (NaN) inputs: a
+    channel's filter restarts at rest (its steady state) at its first measured value after
+    missing ones (and at its first), so a gap never poisons the state; an output is NaN where
+    its input, or one of the ``delay`` after it, is missing.
+    """
+
+    def __init__(self, rate: float, cutoff_hz: float, channels: int):
+        from scipy.signal import butter, sosfilt_zi  # here: scipy.signal takes seconds to import
+
+        self._sos = butter(AA_ORDER, cutoff_hz, fs=rate, output="sos")
+        self._zi_unit = sosfilt_zi(self._sos)[:, :, None]  # steady state for a unit input
+        b, a = self._sos[:, :3], self._sos[:, 3:]
+        n = np.arange(3)
+        dc_delay = np.sum((b @ n) / b.sum(1) - (a @ n) / a.sum(1))  # samples, first moment of h
+        self.delay = int(round(float(dc_delay)))
+        self._zi = np.zeros((len(self._sos), 2, channels))
+        self._last = np.full(channels, np.nan)  # the latest input
+        self._was_missing = np.ones(channels, dtype=bool)
+        self._t = np.zeros(0)  # times of the inputs whose output is not out yet
+        self._missing = np.zeros((0, channels), dtype=bool)
+        self._skip = self.delay  # outputs that belong to inputs before the first
+
+    def push(self, t: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Add inputs ``u (n, C)`` at ``t (n,)``; returns the times and outputs now out."""
+        from scipy.signal import sosfilt
+
+        missing = np.isnan(u)
+        restart = ~missing & np.concatenate([self._was_missing[None], missing[:-1]])
+        y, start = [], 0
+        for r in [*np.flatnonzero(restart.any(axis=1)), len(u)]:
+            if r > start:
+                seg, self._zi = sosfilt(self._sos, u[start:r], axis=0, zi=self._zi)
+                y.append(seg)
+            if r < len(u):
+                cols = restart[r]
+                self._zi[:, :, cols] = self._zi_unit * u[r, cols]
+            start = r
+        if len(u):
+            self._last, self._was_missing = u[-1], missing[-1]
+        y = np.concatenate(y) if y else np.zeros((0, u.shape[1]))
+        self._t = np.concatenate([self._t, t])
+        self._missing = np.concatenate([self._missing, missing])
+        drop = min(self._skip, len(y))
+        self._skip -= drop
+        y = y[drop:]
+        n = len(y)
+        out = np.where(self._missing[:n], np.nan, y)
+        t_out, self._t, self._missing = self._t[:n], self._t[n:], self._missing[n:]
+        return t_out, out
+
+    def flush(self) -> tuple[np.ndarray, np.ndarray]:
+        """End of the stream: the outputs of the last inputs, the last input held after them."""
+        return self.push(np.full(self.delay, np.nan), np.repeat(self._last[None], self.delay, 0))
+
+
+class ResampledStanceStream:
+    """Streaming stance detection of readings at any rate, with irregular time stamps.
+
+    :meth:`push` takes readings with their times and returns the probabilities of the input
+    samples that are ready (in order, one per input sample); :meth:`flush` ends the walk and
+    returns the rest. Inside, causally and chunk by chunk (the output does not depend on how
+    the input is chunked):
+
+    1. Above the model's rate, an anti-aliasing low-pass: the readings are interpolated
+       linearly onto the uniform grid ``t0 + n / rate_hz`` and filtered there by a causal
+       Butterworth (order :data:`AA_ORDER`, -3 dB at :data:`AA_CUTOFF` × the model's Nyquist
+       frequency) whose state is carried across chunks; its group delay at 0 Hz (for a
+       200-Hz model 2.4 ms at 210 Hz, 4.5 ms at 400 Hz, 5.1 ms at 1 kHz; ``delay`` grid
+       samples, rounded) is taken out by shifting its output back, so the gait band stays
+       aligned. (A causal filter, unlike the zero-phase one of
+       :func:`pdr.data.resample.resample`; its phase lag grows above the gait band.) Missing
+       (NaN) readings: a channel's filter restarts at rest at its first measured value after
+       missing ones, so a gap never poisons it; a filtered value is NaN where its reading, or
+       one of the ``delay`` after it, is missing.
+    2. Linear interpolation onto the model's grid ``t0 + n / model rate``
+       (``t0`` = the first time stamp); a value with a nonzero weight on a missing (NaN)
+       reading is NaN, as in :func:`pdr.data.resample.resample` (the features handle NaN).
+    3. :class:`StanceStream` on that grid.
+    4. Linear interpolation of the grid probabilities back onto the input sample times (held
+       after the last grid point).
+
+    Attributes:
+        rate_hz: the nominal input rate, Hz (the filter's grid, and the times of ``t=None``).
+        latency_s: s, the probability of an input sample at ``t_i`` is out once inputs up to
+            ``t_i + latency_s`` have been pushed: ``(lookahead + 1) / model rate``, plus
+            ``(delay + 1) / rate_hz`` with the filter, plus one input period (``1 / rate_hz``
+            here; with irregular time stamps, the longest period instead).
+    """
+
+    def __init__(
+        self,
+        detector: OnnxStanceDetector,
+        r_sb: np.ndarray,
+        gravity: float | None,
+        rate_hz: float,
+    ):
+        self._inner = StanceStream(detector, r_sb, gravity)
+        self._k = self._inner._r_sb.shape[0]
+        self.rate_hz = rate_hz
+        self._model_rate = detector.rate_hz
+        self._filtered = rate_hz > detector.rate_hz
+        self._cutoff_hz = AA_CUTOFF * detector.rate_hz / 2
+        delay = 0
+        if self._filtered:  # the filter's delay is known before the first sample
+            delay = _CausalLowPass(rate_hz, self._cutoff_hz, 1).delay
+        fine = (delay + 1) / rate_hz if self._filtered else 0.0  # filter grid and delay
+        self.latency_s = (detector.lookahead + 1) / detector.rate_hz + fine + 1 / rate_hz
+        self._readings = _Samples(6 * self._k)
+        self._smooth: _Samples | None = None
+        self._proba = _Samples(1)
+        self._pending = np.zeros(0)  # times of the input samples whose output is not out yet
+        self._grid_t = np.zeros(0)  # times of the grid samples whose probability is not out yet
+        self._n, self._t_last = 0, -np.inf  # samples so far, time of the last one
+        self._anchor = (0, 0.0)  # (index, time) of the last given time stamp
+        self._closed = False
+
+    def _times(self, n: int, t: np.ndarray | None) -> np.ndarray:
+        if t is None:
+            i0, t0 = self._anchor
+            return t0 + (self._n + np.arange(n) - i0) / self.rate_hz
+        t = np.asarray(t, dtype=np.float64)
+        if t.shape != (n,):
+            raise ValueError(f"t must be ({n},) like the readings, got {t.shape}")
+        prev = np.concatenate([[self._t_last], t[:-1]])
+        bad = np.flatnonzero(~(t > prev) | ~np.isfinite(t))
+        if len(bad):
+            j = int(bad[0])
+            raise ValueError(
+                f"sample {self._n + j}: t = {t[j]:.9g} s is not after the previous sample's "
+                f"{prev[j]:.9g} s: time stamps must be finite and increase"
+            )
+        self._anchor = (self._n + n - 1, float(t[-1]))
+        return t
+
+    def push(self, gyr: np.ndarray, acc: np.ndarray, t: np.ndarray | None = None) -> np.ndarray:
+        """Add readings ``gyr, acc: (n, K, 3)`` (S_i frames) at times ``t (n,)`` s.
+
+        ``t`` None: ``1 / rate_hz`` after the previous sample (the first at 0 s).
+        Returns the ``(m,)`` float32 probabilities of the next ``m`` input samples.
+
+        Raises:
+            ValueError: readings not ``(n, K, 3)``, or a time stamp not after the previous one.
+        """
+        if self._closed:
+            raise RuntimeError("this stream was flushed; start a new one")
+        gyr = np.asarray(gyr, dtype=np.float64)
+        acc = np.asarray(acc, dtype=np.float64)
+        n = gyr.shape[0] if gyr.ndim else 0
+        if gyr.shape != (n, self._k, 3) or acc.shape != gyr.shape:
+            raise ValueError(
+                f"gyr and acc must be (n, {self._k}, 3), got {gyr.shape} and {acc.shape}"
+            )
+        if n == 0:
+            return np.zeros(0, dtype=np.float32)
+        t = self._times(n, t)
+        if self._n == 0:
+            t0 = float(t[0])
+            self._grid = _Grid(t0, self._model_rate)
+            if self._filtered:
+                self._fine = _Grid(t0, self.rate_hz)
+                self._lowpass = _CausalLowPass(self.rate_hz, self._cutoff_hz, 6 * self._k)
+                self._smooth = _Samples(6 * self._k)
+        self._n, self._t_last = self._n + n, float(t[-1])
+        self._readings.add(t, np.concatenate([gyr, acc], axis=2).reshape(n, -1))
+        self._pending = np.concatenate([self._pending, t])
+        return self._advance(final=False)
+
+    def flush(self) -> np.ndarray:
+        """End of the walk: the probabilities of the remaining input samples."""
+        self._closed = True
+        return self._advance(final=True)
+
+    def _advance(self, final: bool) -> np.ndarray:
+        if self._n == 0:
+            return np.zeros(0, dtype=np.float32)
+        source = self._readings
+        if self._smooth is not None:
+            tau = self._fine.until(self._readings.last)
+            self._smooth.add(*self._lowpass.push(tau, self._readings.at(tau)))
+            if final:
+                self._smooth.add(*self._lowpass.flush())
+            source = self._smooth
+        g_t = self._grid.until(source.last)
+        x = source.at(g_t).reshape(len(g_t), 2, self._k, 3)
+        p = self._inner.push(x[:, 0], x[:, 1])
+        if final:
+            p = np.concatenate([p, self._inner.flush()])
+        self._grid_t = np.concatenate([self._grid_t, g_t])
+        self._proba.add(self._grid_t[: len(p)], p[:, None].astype(np.float64))
+        self._grid_t = self._grid_t[len(p) :]
+        last = np.inf if final else self._proba.last
+        ready = int(np.searchsorted(self._pending, last, side="right"))
+        q, self._pending = self._pending[:ready], self._pending[ready:]
+        return self._proba.at(q)[:, 0].astype(np.float32)
