@@ -15,7 +15,8 @@ filter starts there from the state of the EKF run with the walk's labels (veloci
 biases and their covariance), so each crop measures what the stance of its own few strides does
 to the trajectory (truncated windows, as AI-IMU dead reckoning trains its covariances). The
 network sees the whole walk's causal features (augmented with the bias, scale and noise of the
-label training), so its output on a crop is exactly what it gives on the whole walk.
+label training), so its output on a crop is exactly what it gives on the whole walk. Walks at
+another rate than the network's are resampled to it first (:func:`pdr.data.resample.resample`).
 
 Honest splits: the 8 validation walks of :data:`training.data.VAL_POSITIONS` are not read.
 Of the 30 training walks, :data:`pdr.detect.scores.PYSHOE_INNER_VALIDATION` (6) are the inner
@@ -45,8 +46,10 @@ import torch
 from torch.nn import functional as F
 
 from pdr.data.io import read_walk
+from pdr.data.resample import resample
 from pdr.data.walk import Walk, to_batch
 from pdr.detect.features import compute_features, normalize
+from pdr.detect.onnx_detector import RATE_TOLERANCE
 from pdr.detect.scores import PYSHOE_INNER_VALIDATION
 from pdr.ekf import EkfConfig, combine_sensors, run_ekf
 from pdr.ekf.differentiable import initial_covariance, soft_ekf
@@ -137,6 +140,11 @@ class Trainer:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # pyshoe's known timing quirks (meta.json)
             walks = [read_walk(d) for d in train_dirs]
+        for i, (d, w) in enumerate(zip(train_dirs, walks, strict=True)):
+            if w.stance is None or w.ref_p is None:
+                raise PdrError(f"{d}: the trajectory training needs stance labels and ref_p")
+            if abs(w.rate / self.rate - 1.0) > RATE_TOLERANCE:  # the network's rate
+                walks[i] = resample(w, self.rate)
         names = args.inner_val.split(",") if args.inner_val else PYSHOE_INNER_VALIDATION
         inner = [d.name in names for d in train_dirs]
         if not any(inner) or all(inner):

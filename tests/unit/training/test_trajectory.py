@@ -102,3 +102,11 @@ def test_a_non_finite_loss_skips_the_step(
     assert "non-finite" in capsys.readouterr().out
     after = torch.load(out / "best.ckpt", weights_only=True)["state_dict"]
     assert all(torch.equal(before[k], after[k]) for k in before)
+
+
+def test_walks_without_a_reference_are_refused_by_name(label_checkpoint, toy_data_dir, tmp_path,
+                                                       capsys):  # fmt: skip
+    args = ["--init", str(label_checkpoint), "--out", str(tmp_path / "t"), "--data-dir",
+            str(toy_data_dir), "--inner-val", "walk2"]  # fmt: skip
+    assert trajectory.main(args) == 2
+    assert "walk1: the trajectory training needs stance labels and ref_p" in capsys.readouterr().err
