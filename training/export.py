@@ -1,6 +1,6 @@
 """Export a trained checkpoint to ONNX + JSON model card, and score it with onnxruntime.
 
-``python -m training export --ckpt runs/tcn/checkpoints/best.ckpt \
+``python -m training export --ckpt runs/tcn/checkpoints/final.ckpt \
 --out models/stance_detector.onnx``
 
 Writes ``<out>`` (the ONNX graph: ``features (batch, time, C)`` float32 → ``p_stance (batch,

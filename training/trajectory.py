@@ -1,6 +1,6 @@
 """Fine-tune the stance network on the trajectory: through a differentiable EKF, against VICON.
 
-``python -m training trajectory --init runs/tcn/checkpoints/best.ckpt --out runs/traj``
+``python -m training trajectory --init runs/tcn/checkpoints/final.ckpt --out runs/traj``
 
 The detector's stance probability ``p`` weights the zero-velocity pseudo-measurements of the
 ZUPT-aided EKF (:mod:`pdr.ekf.differentiable`: noise covariance ``R / p``), and the loss is the

@@ -2,7 +2,9 @@
 #   python -m training fit --config configs/detector/tcn.yaml
 # (a few minutes on one CPU thread). Relative paths below (runs/tcn) are relative to the working
 # directory; from elsewhere pass this file's full path. Then:
-#   python -m training export --ckpt runs/tcn/checkpoints/best.ckpt --out models/stance_detector.onnx
+#   python -m training export --ckpt runs/tcn/checkpoints/final.ckpt --out models/stance_detector.onnx
+# The checkpoint is that of the last epoch (a fixed schedule): the validation walks are scored
+# every epoch for the log only, never to pick a checkpoint (issue 12: they are for the report).
 #   python -m training downstream --out runs/tcn/downstream.json   (trajectory errors)
 # Any key can be overridden: --trainer.max_epochs 5, --data.sim.walks 0, ...
 # Scale-out (Lightning DDP; every rank reads all walks, trains on its own share of each epoch's
@@ -31,10 +33,9 @@ trainer:
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint
       init_args:
         dirpath: runs/tcn/checkpoints
-        filename: best
-        monitor: val_f1
-        mode: max
-        save_last: true
+        filename: final
+        monitor: null   # keep the last epoch's weights
+        save_last: false
 model:
   hidden: 32
   kernel_size: 3

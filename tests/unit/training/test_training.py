@@ -114,7 +114,7 @@ def test_cli_fit_then_export_writes_a_consistent_model_card(toy_data_dir, tmp_pa
     ) == 0  # fmt: skip
     assert (run / "logs" / "version_0" / "config.yaml").is_file()  # saved by LightningCLI
     out = tmp_path / "m.onnx"
-    assert training_main(["export", "--ckpt", str(run / "best.ckpt"), "--out", str(out)]) == 0
+    assert training_main(["export", "--ckpt", str(run / "final.ckpt"), "--out", str(out)]) == 0
     card = json.loads(out.with_suffix(".json").read_text())
     assert card["sha256"] == sha256_file(out)
     assert card["threshold"] in THRESHOLDS
@@ -203,7 +203,7 @@ def test_two_process_ddp_fit_logs_the_single_process_validation_scores(toy_data_
     logged = list(csv.DictReader((run / "logs" / "version_0" / "metrics.csv").open()))
     ddp_f1 = [float(r["val_f1"]) for r in logged if r["val_f1"]]
     assert len(ddp_f1) == 1
-    module = StanceDetectorModule.load_from_checkpoint(run / "best.ckpt", map_location="cpu")
+    module = StanceDetectorModule.load_from_checkpoint(run / "final.ckpt", map_location="cpu")
     dm = StanceDataModule(data_dir=str(toy_data_dir), **{**TINY_DATA, "val_positions": (0, 1, 2)})
     trainer = L.Trainer(accelerator="cpu", devices=1, logger=False, enable_progress_bar=False,
                         enable_model_summary=False)  # fmt: skip

@@ -50,7 +50,7 @@ def label_checkpoint(sim_data_dir, tmp_path_factory):
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", "LightningCLI's args parameter")
         assert training_main(tiny_fit_args(sim_data_dir, run)) == 0
-    return run / "best.ckpt"
+    return run / "final.ckpt"
 
 
 def test_trajectory_fine_tuning_steps_logs_and_exports(sim_data_dir, label_checkpoint, tmp_path):
