@@ -45,6 +45,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from pdr.data.atomic import atomic_path, refuse_overwriting
 from pdr.data.io import read_walk
 from pdr.data.resample import resample
 from pdr.data.walk import Walk, to_batch
@@ -253,9 +254,8 @@ class Trainer:
                               for k, v in self.net.state_dict().items()}  # fmt: skip
         ckpt["state_dict"]["pos_weight"] = self.module.pos_weight.detach().clone()
         ckpt["trajectory_training"] = {k: v for k, v in vars(self.args).items()}
-        tmp = path.with_suffix(".tmp")
-        torch.save(ckpt, tmp)
-        tmp.replace(path)
+        with atomic_path(path) as tmp:
+            torch.save(ckpt, tmp)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -270,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data-dir", default=None, help="pyshoe_vicon folder")
     parser.add_argument("--steps", type=int, default=60)
     parser.add_argument("--batch", type=int, default=128, help="crops per step")
-    parser.add_argument("--crop-s", type=float, default=4.0)
+    parser.add_argument("--crop-s", type=float, default=4.0, help="crop length, s")
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--aux", type=float, default=0.2, help="weight of the label BCE")
     parser.add_argument("--clip", type=float, default=1.0, help="gradient-norm clip")
@@ -286,16 +286,18 @@ def main(argv: list[str] | None = None) -> int:
         "pdr.detect.scores.PYSHOE_INNER_VALIDATION)",
     )  # fmt: skip
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--gyr-bias", type=float, default=0.02)
-    parser.add_argument("--acc-bias", type=float, default=0.2)
-    parser.add_argument("--gyr-noise", type=float, default=0.005)
-    parser.add_argument("--acc-noise", type=float, default=0.05)
-    parser.add_argument("--scale", type=float, default=0.01)
+    aug = "augmentation of the network's input, per walk and step: σ of the"
+    parser.add_argument("--gyr-bias", type=float, default=0.02, help=f"{aug} gyro bias, rad/s")
+    parser.add_argument("--acc-bias", type=float, default=0.2, help=f"{aug} acc. bias, m/s²")
+    parser.add_argument("--gyr-noise", type=float, default=0.005, help=f"{aug} gyro noise, rad/s")
+    parser.add_argument("--acc-noise", type=float, default=0.05, help=f"{aug} acc. noise, m/s²")
+    parser.add_argument("--scale", type=float, default=0.01, help=f"{aug} scale factor (relative)")
     args = parser.parse_args(argv)
     torch.manual_seed(args.seed)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     try:
+        refuse_overwriting([out / n for n in ("best.ckpt", "log.csv", "eval.csv")], [args.init])
+        out.mkdir(parents=True, exist_ok=True)
         trainer = Trainer(args)
     except PdrError as e:
         print(f"{parser.prog}: error: {e}", file=sys.stderr)

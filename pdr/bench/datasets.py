@@ -96,23 +96,27 @@ def load_walks(dataset: str, names: Sequence[str], root: Path | None = None) -> 
         return [read_walk(base / n) for n in names]
 
 
-def stance_masks(
+def walk_stances(
     walks: Sequence[Walk],
     detector: str | None,
     learned_threshold: float | None = None,
     soft: bool = False,
-) -> list[np.ndarray]:
-    """The walks' labels (``detector`` None) or a detector's stance, per walk.
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per walk the stance mask and the estimators' stance input, from one detection.
 
-    A learned detector's mask is at ``learned_threshold``; with ``soft`` its probabilities.
+    The mask is the walk's labels (``detector`` None) or the detector's mask (a learned one at
+    ``learned_threshold``); the input is that mask, or with ``soft`` the learned detector's
+    probabilities (float64); labels stay the mask.
     """
     if detector is None:
-        return [np.asarray(w.stance, dtype=bool) for w in walks]
+        masks = [np.asarray(w.stance, dtype=bool) for w in walks]
+        return masks, masks  # with soft too: a 0/1 mask weighs as the mask
     if soft and not is_learned(detector):
         raise ValueError(f"soft stance needs a learned detector's probabilities, not {detector!r}")
     threshold = learned_threshold if is_learned(detector) else None
     dets = [detect_stance(w, detector, threshold=threshold) for w in walks]
-    return [d.p_stance.astype(np.float64) if soft else d.stance for d in dets]
+    masks = [d.stance for d in dets]
+    return masks, [d.p_stance.astype(np.float64) for d in dets] if soft else masks
 
 
 def _metric(walk: Walk, p_l: np.ndarray, metric: str, traj) -> float | None:
@@ -216,11 +220,10 @@ def evaluate_dataset(
         ws = [resample(w, rate_hz) for w in ws]
     cfg = config or SmootherConfig()
     soft = soft or bool(cfg.stance.learned_soft and detector and is_learned(detector))
-    stances = stance_masks(ws, detector, cfg.stance.learned_threshold, soft)
+    masks, stances = walk_stances(ws, detector, cfg.stance.learned_threshold, soft)
     metric = METRIC[dataset]
     sm = run_smoother(ws, stances, cfg, metric, batch_size, soft)
     ek = run_ekf(ws, stances, metric, soft)
-    masks = stance_masks(ws, detector, cfg.stance.learned_threshold) if soft else stances
     rows = []
     for name, w, s, r, e in zip(names, ws, masks, sm, ek, strict=True):
         src = w.meta.get("source_best_error_m")

@@ -20,16 +20,16 @@ from torch import Tensor
 from torch.utils.checkpoint import checkpoint
 
 from pdr.data.walk import WalkBatch
-from pdr.ekf.filter import EkfConfig, _initial_attitude, _stance_model, combine_sensors
-
-_SMALL_ANGLE2 = 1e-8
-
-
-def _skew(v: Tensor) -> Tensor:
-    """``(..., 3, 3)`` cross-product matrices of ``v (..., 3)``."""
-    z = torch.zeros_like(v[..., 0])
-    x, y, w = v.unbind(-1)
-    return torch.stack((z, -w, y, w, z, -x, -y, x, z), -1).reshape(*v.shape[:-1], 3, 3)
+from pdr.ekf.filter import (
+    _SMALL_ANGLE2,
+    EkfConfig,
+    _initial_attitude,
+    _prior_std,
+    _process_noise,
+    _stance_model,
+    combine_sensors,
+)
+from pdr.geometry import skew
 
 
 def _exp_jl(phi: Tensor) -> tuple[Tensor, Tensor]:
@@ -41,7 +41,7 @@ def _exp_jl(phi: Tensor) -> tuple[Tensor, Tensor]:
     a = torch.where(small, 1.0 - th2 / 6.0, torch.sin(th) / th)
     c = torch.where(small, 0.5 - th2 / 24.0, (1.0 - torch.cos(th)) / th2s)
     d = torch.where(small, 1.0 / 6.0 - th2 / 120.0, (1.0 - a) / th2s)
-    k = _skew(phi)
+    k = skew(phi)
     k2 = k @ k
     eye = torch.eye(3, dtype=phi.dtype, device=phi.device)
     c = c[:, None, None]
@@ -58,10 +58,7 @@ class _Filter:
         h, r = _stance_model(cfg)
         self.h, self.r = torch.as_tensor(h, **opts), torch.as_tensor(r, **opts)
         self.g_l = torch.tensor([0.0, 0.0, -gravity], **opts)
-        q_c = np.repeat(
-            [0.0, cfg.acc_noise**2, cfg.gyr_noise**2, cfg.gyr_bias_walk**2, cfg.acc_bias_walk**2], 3
-        )
-        self.q_c = torch.as_tensor(q_c, **opts)
+        self.q_c = torch.as_tensor(_process_noise(cfg), **opts)
         self.eye15 = torch.eye(15, **opts)
 
     def update(self, k: int, x: Tensor, rot: Tensor, cov: Tensor):
@@ -86,7 +83,7 @@ class _Filter:
         dt = self.dt[:, k, None]
         w_b = self.omega_m[:, k] - x[:, 6:9]
         f_b = self.f_m[:, k] - x[:, 9:12]
-        k_w, k_f = _skew(w_b), _skew(f_b)
+        k_w, k_f = skew(w_b), skew(f_b)
         f_mid = f_b + 0.5 * dt * torch.linalg.cross(w_b, f_b)
         f_l = (rot @ f_mid[..., None])[..., 0]
         a_l = f_l + self.g_l
@@ -94,7 +91,7 @@ class _Filter:
         dt3 = dt[..., None]
         rdt = rot * dt3
         v_row = torch.cat(
-            (_skew(f_l * -dt), 0.5 * dt3 * (rdt @ k_f), -(rdt + 0.5 * dt3 * (rdt @ k_w))), 2
+            (skew(f_l * -dt), 0.5 * dt3 * (rdt @ k_f), -(rdt + 0.5 * dt3 * (rdt @ k_w))), 2
         )
         n_b = x.shape[0]
         z3 = x.new_zeros(n_b, 3, 3)
@@ -128,12 +125,8 @@ class _Filter:
 
 def initial_covariance(cfg: EkfConfig, n_b: int, **opts) -> Tensor:
     """The filter's prior covariance ``(n_b, 15, 15)`` (as :func:`pdr.ekf.run_ekf`)."""
-    p0 = np.repeat(
-        [cfg.pos0_std, cfg.vel0_std, cfg.tilt0_std, cfg.tilt0_std, cfg.yaw0_std]
-        + [cfg.gyr_bias0_std] * 3 + [cfg.acc_bias0_std] * 3,
-        [3, 3, 1, 1, 1, 1, 1, 1, 1, 1, 1],
-    )  # fmt: skip
-    return torch.diag_embed(torch.as_tensor(p0**2, **opts)).expand(n_b, 15, 15).clone()
+    var0 = torch.as_tensor(_prior_std(cfg) ** 2, **opts)
+    return torch.diag_embed(var0).expand(n_b, 15, 15).clone()
 
 
 def soft_ekf(

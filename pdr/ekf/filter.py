@@ -250,6 +250,23 @@ def _initial_attitude(
     return quat_to_matrix(quat_mul(q_pitch, q_roll)).numpy()
 
 
+def _process_noise(cfg: EkfConfig) -> np.ndarray:
+    """``(15,)`` continuous-time process noise densities² of the error state (× dt per step)."""
+    return np.repeat(
+        [0.0, cfg.acc_noise**2, cfg.gyr_noise**2, cfg.gyr_bias_walk**2, cfg.acc_bias_walk**2], 3
+    )
+
+
+def _prior_std(cfg: EkfConfig) -> np.ndarray:
+    """``(15,)`` prior σ of the error state ``(δp, δv, δθ, δb_g, δb_a)`` at the first sample."""
+    return np.repeat(
+        [cfg.pos0_std, cfg.vel0_std, cfg.tilt0_std, cfg.tilt0_std, cfg.yaw0_std]
+        + [cfg.gyr_bias0_std] * 3
+        + [cfg.acc_bias0_std] * 3,
+        [3, 3, 1, 1, 1, 1, 1, 1, 1, 1, 1],
+    )
+
+
 def _stance_model(cfg: EkfConfig) -> tuple[np.ndarray, np.ndarray]:
     """Jacobian ``H (m, 15)`` and noise covariance ``(m, m)`` of the stance pseudo-measurements.
 
@@ -361,9 +378,9 @@ def run_ekf(
         stance: ``(B, T)`` bool, True where the foot is at rest (pseudo-measurements applied);
             a floating tensor (probabilities) is thresholded at 0.5, or with ``soft`` clipped to
             [0, 1] and used as the weights ``w``.
-        soft: use floating ``stance`` as weights instead of thresholding it.
         gravity: m/s², local gravity magnitude (pass the walk's meta.json ``gravity``).
         config: noise model and options; None uses the :class:`EkfConfig` defaults.
+        soft: use floating ``stance`` as weights instead of thresholding it.
 
     Returns:
         The filtered estimates at every sample (padding holds the last real sample's values).
@@ -387,10 +404,7 @@ def run_ekf(
     g_l = np.array([0.0, 0.0, -gravity])
 
     # State-independent pieces: process noise per step, the stance measurement model.
-    q_c = np.repeat(
-        [0.0, cfg.acc_noise**2, cfg.gyr_noise**2, cfg.gyr_bias_walk**2, cfg.acc_bias_walk**2], 3
-    )
-    q_k = dts * q_c  # (B, T-1, 15)
+    q_k = dts * _process_noise(cfg)  # (B, T-1, 15)
     h, r_meas = _stance_model(cfg)
     any_zv = (weight > 0).any(0)
     w_f = weight[..., None, None]
@@ -398,13 +412,7 @@ def run_ekf(
     # Nominal state x = (p_l, v_l, b_g, b_a), zero at the start, and R_lb.
     x = np.zeros((n_b, 12))
     rot = _initial_attitude(f_m, t, zv, lengths, cfg.init_window)
-    p0 = np.repeat(
-        [cfg.pos0_std, cfg.vel0_std, cfg.tilt0_std, cfg.tilt0_std, cfg.yaw0_std]
-        + [cfg.gyr_bias0_std] * 3
-        + [cfg.acc_bias0_std] * 3,
-        [3, 3, 1, 1, 1, 1, 1, 1, 1, 1, 1],
-    )
-    cov = np.broadcast_to(np.diag(p0**2), (n_b, 15, 15)).copy()
+    cov = np.broadcast_to(np.diag(_prior_std(cfg) ** 2), (n_b, 15, 15)).copy()
     fmat = np.broadcast_to(np.eye(15), (n_b, 15, 15)).copy()
     diag = np.arange(15)
     # Covariance entries recorded per step, gathered in one indexing operation: the position

@@ -36,7 +36,8 @@ def test_real_config_loads():
 def test_one_short_walk(shared_data, tmp_path):
     (walk,) = datasets.load_walks("pyshoe", [WALK], shared_data)
     walk = crop(walk, 0.0, 6.0)
-    (stance,) = datasets.stance_masks([walk], None)
+    (stance,), (labels,) = datasets.walk_stances([walk], None)
+    assert stance is labels
     cfg = load_config(SmootherConfig, config_path("smoother", "real-single-imu.yaml"))
     cfg = replace(cfg, solver=replace(cfg.solver, max_iterations=3))
     (row,) = datasets.run_smoother([walk], [stance], cfg, "armse_2d_m")
@@ -76,8 +77,7 @@ def test_koroglu_stride_times_and_recall(shared_data):
 def test_soft_stance_is_the_learned_probability_and_weighs_both_estimators(shared_data):
     (walk,) = datasets.load_walks("pyshoe", [WALK], shared_data)
     walk = crop(walk, 0.0, 6.0)
-    (p,) = datasets.stance_masks([walk], "learned", soft=True)
-    (mask,) = datasets.stance_masks([walk], "learned", learned_threshold=0.5)
+    (mask,), (p,) = datasets.walk_stances([walk], "learned", learned_threshold=0.5, soft=True)
     assert p.dtype == np.float64 and 0 <= p.min() < 0.5 < p.max() <= 1
     np.testing.assert_array_equal(p >= 0.5, mask)
     (hard,) = datasets.run_ekf([walk], [mask], "armse_2d_m")
@@ -85,4 +85,4 @@ def test_soft_stance_is_the_learned_probability_and_weighs_both_estimators(share
     (soft,) = datasets.run_ekf([walk], [p], "armse_2d_m", soft=True)
     assert as_weights == hard and soft != hard and math.isfinite(soft)
     with pytest.raises(ValueError, match="learned"):
-        datasets.stance_masks([walk], "shoe", soft=True)
+        datasets.walk_stances([walk], "shoe", soft=True)

@@ -110,3 +110,14 @@ def test_walks_without_a_reference_are_refused_by_name(label_checkpoint, toy_dat
             str(toy_data_dir), "--inner-val", "walk2"]  # fmt: skip
     assert trajectory.main(args) == 2
     assert "walk1: the trajectory training needs stance labels and ref_p" in capsys.readouterr().err
+
+
+def test_the_warm_start_is_never_written_over(label_checkpoint, sim_data_dir, tmp_path, capsys):
+    init = tmp_path / "best.ckpt"  # a fine-tuned checkpoint fine-tuned again, into its own folder
+    init.write_bytes(label_checkpoint.read_bytes())
+    args = ["--init", str(init), "--out", str(tmp_path / "sub" / ".."), "--data-dir",
+            str(sim_data_dir), "--inner-val", "walk2"]  # fmt: skip
+    assert trajectory.main(args) == 2
+    assert "best.ckpt" in capsys.readouterr().err
+    assert init.read_bytes() == label_checkpoint.read_bytes()
+    assert not (tmp_path / "log.csv").exists()
