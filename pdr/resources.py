@@ -2,7 +2,9 @@
 
 pdr is installed from its source tree (``pip install -e .``, see README); the shipped files stay
 in ``configs/`` and ``models/`` beside the ``pdr/`` package, and are found from ``pdr.__file__``,
-so every command works from any working directory. ``PDR_HOME`` overrides the root.
+so every command works from any working directory. ``PDR_HOME`` overrides the root. The public
+datasets (:func:`shared_data_root`) are read from ``$PDR_SHARED_DATA``, else ``shared/data``
+beside the repository.
 """
 
 from __future__ import annotations
@@ -32,3 +34,13 @@ def config_path(*parts: str) -> Path:
 def model_path(*parts: str) -> Path:
     """Path of a shipped model file, e.g. ``model_path("stance_tcn.onnx")``."""
     return project_root().joinpath("models", *parts)
+
+
+def shared_data_root() -> Path:
+    """The public datasets' folder: ``$PDR_SHARED_DATA``, else ``../shared/data`` of the repo.
+
+    Used by the evaluation harness (:mod:`pdr.bench.datasets`), training and the tests; the
+    folder need not exist (callers say so where they need it).
+    """
+    env = os.environ.get("PDR_SHARED_DATA")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "data"

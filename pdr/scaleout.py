@@ -5,6 +5,8 @@ r"""Smoothing many walks: discovery, batching, resume, progress, a summary, and 
 or a list of walk paths, and writes, for every walk, ``OUT/<name>/trajectory.csv`` and
 ``OUT/<name>/report.json`` (as ``pdr smooth WALK --out OUT/<name>`` does) plus
 ``OUT/<name>/row.json`` (its line of the summary), then ``OUT/summary.csv``.
+Each walk goes through the stages of :mod:`pdr.pipeline` (its stance, the smoother, its output
+unit); this module schedules them: the smoother call is batched over walks.
 
 * Names: a walk's path relative to the deepest folder holding all the walks, with ``/`` written
   as ``__`` (``walks/lab/w01`` and ``walks/field/w01`` become ``lab__w01`` and ``field__w01``).
@@ -67,7 +69,7 @@ import sys
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import timedelta
 from pathlib import Path
 from typing import Literal
@@ -76,7 +78,6 @@ import numpy as np
 import pandas as pd
 import torch
 
-from pdr.config import to_dict
 from pdr.data.array import read_array
 from pdr.data.atomic import (
     MANIFEST,
@@ -86,15 +87,14 @@ from pdr.data.atomic import (
     refuse_overwriting,
     remove_leftovers,
     write_text_atomic,
-    write_unit,
 )
 from pdr.data.io import IMU_FILES, read_walk, walk_files
-from pdr.data.results import read_stance, write_trajectory
 from pdr.data.walk import Walk
 from pdr.detect.classical import CLASSICAL_DETECTORS
-from pdr.detect.registry import DETECTORS, detect_stance, is_learned
+from pdr.detect.registry import DETECTORS
 from pdr.errors import PdrError
 from pdr.metrics import evaluate
+from pdr.pipeline import walk_stance, write_outputs
 from pdr.smooth import api as smooth_api
 from pdr.smooth.api import SmoothResult
 from pdr.smooth.config import SmootherConfig
@@ -140,6 +140,54 @@ class WalkJob:
     out: Path
     n_samples: int
     geometry: tuple
+
+
+@dataclass(frozen=True)
+class SmoothOptions:
+    """How :func:`smooth_many` smooths every walk (checked when made).
+
+    Attributes:
+        stance: ``"labels"`` (each walk's stance column), a detector (``"shoe"``,
+            ``"learned"``, an ``.onnx`` path, …: :func:`pdr.detect.registry.detect_stance`), or
+            None: labels where a walk has them, else ``"learned"`` (as ``pdr smooth``;
+            :func:`pdr.pipeline.walk_stance`).
+        config: smoother settings; None = defaults.
+        soft: soft stance weights (the detector's probabilities) instead of a 0/1 mask.
+        batch_size: most walks per smoother call.
+        device: torch device (default CPU; a sharded run: each rank's own).
+        dtype: float64 (default) or float32.
+        resume: skip walks whose outputs are complete and finished (:data:`FINISHED`).
+        retry_unconverged: with ``resume``, redo the finished walks that did not converge
+            (:data:`UNCONVERGED`: ``max_iterations``, ``failed``).
+        progress: progress lines on stderr, and the summary table on stdout.
+
+    Raises:
+        PdrError: an unknown stance source, or ``soft`` with one that gives a 0/1 mask only.
+    """
+
+    stance: str | None = "labels"
+    config: SmootherConfig | None = None
+    soft: bool = False
+    batch_size: int = 8
+    device: torch.device | str | None = None
+    dtype: torch.dtype = torch.float64
+    resume: bool = True
+    retry_unconverged: bool = False
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if self.config is None:
+            object.__setattr__(self, "config", SmootherConfig())
+        stance, soft = self.stance, self.soft
+        if stance is None or stance in ("labels", *DETECTORS) or stance.endswith(".onnx"):
+            if soft and stance in ("labels", *CLASSICAL_DETECTORS):
+                raise PdrError(f"soft stance needs probabilities; {stance} gives a 0/1 mask only")
+            return
+        hint = "a stance file belongs to one walk: " if stance.lower().endswith(".csv") else ""
+        raise PdrError(
+            f"unknown stance source {stance!r}; {hint}use 'labels', one of {', '.join(DETECTORS)} "
+            "or the path of an .onnx model"
+        )
 
 
 def is_walk_dir(path: Path) -> bool:
@@ -331,112 +379,6 @@ def check_outputs(walks: str | Path | Sequence[str | Path], out_dir: str | Path)
     refuse_overwriting(outputs, [f for p in paths for f in walk_files(p)])
 
 
-@dataclass(frozen=True)
-class StanceInput:
-    """What the smoother gets as a walk's stance.
-
-    Attributes:
-        weights: ``(T,)`` 0/1 mask, or stance probabilities with ``soft``.
-        described: where it came from (``"labels"``, ``"detector shoe"``), for report.json.
-        fraction: fraction of samples in stance.
-        soft: whether ``weights`` are probabilities.
-    """
-
-    weights: np.ndarray
-    described: str
-    fraction: float
-    soft: bool = False
-
-
-def walk_stance(
-    walk: Walk,
-    stance: str | None,
-    soft: bool,
-    learned_threshold: float | None = None,
-    learned_soft: bool = False,
-) -> StanceInput:
-    """Return the stance input of a walk for the smoother (as ``pdr smooth`` picks it).
-
-    Args:
-        walk: the walk.
-        stance: ``"labels"`` (the walk's own), a ``stance.csv`` of this walk, a detector name
-            or ``.onnx`` path, or None: labels where the walk has them, else ``"learned"``.
-        soft: give the detector's stance probabilities instead of its mask.
-        learned_threshold: the threshold of a learned detector (None: its card's); the
-            smoother config's ``stance.learned_threshold``. Classical detectors keep theirs.
-        learned_soft: a learned detector gives its probabilities (the smoother config's
-            ``stance.learned_soft``), as ``soft`` does.
-
-    Raises:
-        PdrError: labels asked for but absent, no stance sample at all, ``soft`` without
-            probabilities, a detector error.
-    """
-    source = stance or ("labels" if walk.stance is not None else "learned")
-    if source == "labels":
-        if walk.stance is None:
-            raise PdrError(f"{walk.name} has no stance labels: choose a stance detector")
-        mask, p, described = np.asarray(walk.stance, bool), None, "labels"
-    elif source.lower().endswith(".csv"):
-        mask, p = read_stance(source, walk)
-        described = f"file {source}"
-    else:
-        threshold = learned_threshold if is_learned(source) else None
-        res = detect_stance(walk, source, threshold=threshold)
-        mask, p = res.stance, res.p_stance
-        soft = soft or (learned_soft and is_learned(source))
-        described = f"detector {source} (threshold {res.threshold:.4g})"
-    if not mask.any():
-        raise PdrError(
-            f"{walk.name}: the stance ({described}) holds no stance phase at all; the smoother "
-            "needs zero-velocity samples"
-        )
-    if soft and p is None:
-        raise PdrError(f"soft stance needs probabilities; {described} gives a 0/1 mask only")
-    return StanceInput(p if soft else mask, described, float(mask.mean()), soft)
-
-
-def smoother_report(
-    walk_path: Path, result: SmoothResult, stance: StanceInput, soft: bool, config: SmootherConfig
-) -> dict:
-    """The content of a walk's ``report.json``."""
-    return {
-        "walk": str(walk_path), "method": "smoother", "stance": stance.described,
-        "soft": soft, "stance_fraction": stance.fraction, "status": result.status.name.lower(),
-        "reason": result.reason, "iterations": result.iterations,
-        "cost_history": result.cost_history, "timings_s": result.timings,
-        "determined": result.determined, "robust": result.robust,
-        "dropped_sensors": result.dropped_sensors, "unobserved_gaps": result.unobserved_gaps,
-        "config": to_dict(config),
-    }  # fmt: skip
-
-
-def _json_writer(obj: dict):
-    return lambda path: write_text_atomic(path, json.dumps(obj, indent=1) + "\n")
-
-
-def write_result_unit(out: Path, trajectory, report: dict, row: dict | None = None) -> None:
-    """Write ``trajectory.csv``, ``report.json`` (and ``row.json``) as one unit (module doc)."""
-    writers = {"trajectory.csv": lambda path: write_trajectory(path, trajectory),
-               "report.json": _json_writer(report)}  # fmt: skip
-    if row is not None:
-        writers[ROW_FILE] = _json_writer(row)
-    write_unit(out, writers)
-
-
-def write_outputs(
-    out: Path,
-    walk_path: Path,
-    result: SmoothResult,
-    stance: StanceInput,
-    soft: bool,
-    config: SmootherConfig,
-    row: dict | None = None,
-) -> None:
-    """Write one walk's ``trajectory.csv`` and ``report.json`` (and ``row.json``) as one unit."""
-    report = smoother_report(walk_path, result, stance, soft, config)
-    write_result_unit(out, result.trajectory, report, row)
-
-
 def walk_metrics(walk: Walk, result: SmoothResult) -> dict[str, float]:
     """Errors of the estimate (:func:`pdr.metrics.evaluate`) as flat summary columns.
 
@@ -504,14 +446,7 @@ def _hms(seconds: float) -> str:
     return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
 
 
-def _smooth_batch(
-    batch: list[WalkJob],
-    stance: str | None,
-    config: SmootherConfig,
-    soft: bool,
-    device: torch.device | str | None,
-    dtype: torch.dtype,
-) -> dict[str, dict]:
+def _smooth_batch(batch: list[WalkJob], options: SmoothOptions) -> dict[str, dict]:
     """Smooth one batch and write each walk's files; user errors become error rows.
 
     A :class:`PdrError` of the smoother makes every walk of the batch be tried alone, so that
@@ -520,12 +455,12 @@ def _smooth_batch(
     Returns:
         The summary row of each walk of the batch, by name.
     """
+    config = options.config
     walks, stances, ok, rows = [], [], [], {}
     for job in batch:
         try:
             walk = read_walk(job.path)
-            stance_input = walk_stance(walk, stance, soft, config.stance.learned_threshold,
-                                       config.stance.learned_soft)  # fmt: skip
+            stance_input = walk_stance(walk, options.stance, options.soft, config.stance)
         except PdrError as e:
             rows[job.name] = _write_row(job, _error_row(job, str(e)))
             continue
@@ -538,14 +473,14 @@ def _smooth_batch(
     try:
         weights = [s.weights for s in stances]
         any_soft = any(s.soft for s in stances)  # a 0/1 mask is the same as weights
-        results = smooth_api.smooth(walks, weights, config, soft=any_soft, device=device,
-                                    dtype=dtype)  # fmt: skip
+        results = smooth_api.smooth(walks, weights, config, soft=any_soft, device=options.device,
+                                    dtype=options.dtype)  # fmt: skip
     except PdrError as e:
         if len(ok) == 1:
             rows[ok[0].name] = _write_row(ok[0], _error_row(ok[0], str(e)))
             return rows
         for job in ok:
-            rows.update(_smooth_batch([job], stance, config, soft, device, dtype))
+            rows.update(_smooth_batch([job], options))
         return rows
     wall = time.perf_counter() - start
     for job, walk, stance_input, result in zip(ok, walks, stances, results, strict=True):
@@ -561,23 +496,15 @@ def _smooth_batch(
             "reason": result.reason,
             "out_dir": str(job.out),
         }
-        write_outputs(job.out, job.path, result, stance_input, stance_input.soft, config, row)
+        write_outputs(job.out, job.path, result, stance_input, config, {ROW_FILE: row})
         rows[job.name] = row
     return rows
 
 
 def smooth_jobs(
     jobs: Sequence[WalkJob],
+    options: SmoothOptions,
     *,
-    stance: str | None = "labels",
-    config: SmootherConfig | None = None,
-    soft: bool = False,
-    batch_size: int = 8,
-    device: torch.device | str | None = None,
-    dtype: torch.dtype = torch.float64,
-    resume: bool = True,
-    retry_unconverged: bool = False,
-    progress: bool = True,
     label: str = "",
     on_batch: Callable[[dict[str, dict]], None] | None = None,
 ) -> None:
@@ -585,29 +512,20 @@ def smooth_jobs(
 
     Args:
         jobs: the walks (from :func:`discover`).
-        stance: see :func:`smooth_many`.
-        config: see :func:`smooth_many`.
-        soft: see :func:`smooth_many`.
-        batch_size: see :func:`smooth_many`.
-        device: see :func:`smooth_many`.
-        dtype: see :func:`smooth_many`.
-        resume: see :func:`smooth_many`.
-        retry_unconverged: see :func:`smooth_many`.
-        progress: see :func:`smooth_many`.
+        options: how (:class:`SmoothOptions`).
         label: prefix of the progress lines (e.g. the rank).
         on_batch: called with the rows of each batch once its walks' files are written.
     """
-    cfg = config or SmootherConfig()
     clean_leftovers([j.out for j in jobs])
-    todo, skipped = walks_to_do(jobs, resume, retry_unconverged)
-    batches = plan_batches(todo, batch_size)
-    bar = _Progress(len(jobs), sum(j.n_samples for j in todo), label, progress)
+    todo, skipped = walks_to_do(jobs, options.resume, options.retry_unconverged)
+    batches = plan_batches(todo, options.batch_size)
+    bar = _Progress(len(jobs), sum(j.n_samples for j in todo), label, options.progress)
     bar.done = len(jobs) - len(todo)
-    if progress:
+    if options.progress:
         print(f"pdr: {label}{len(todo)} walks to smooth in {len(batches)} batch(es) "
               f"({_skipped_text(skipped)})", file=sys.stderr, flush=True)  # fmt: skip
     for batch in batches:
-        rows = _smooth_batch(batch, stance, cfg, soft, device, dtype)
+        rows = _smooth_batch(batch, options)
         if on_batch is not None:
             on_batch(rows)
         bar.update(len(batch), sum(j.n_samples for j in batch))
@@ -700,18 +618,6 @@ def _finish(out_dir: Path, jobs: Sequence[WalkJob], progress: bool) -> list[dict
     return rows
 
 
-def _check_stance(stance: str | None, soft: bool) -> None:
-    if stance is None or stance in ("labels", *DETECTORS) or stance.endswith(".onnx"):
-        if soft and stance in ("labels", *CLASSICAL_DETECTORS):
-            raise PdrError(f"soft stance needs probabilities; {stance} gives a 0/1 mask only")
-        return
-    hint = "a stance file belongs to one walk: " if stance.lower().endswith(".csv") else ""
-    raise PdrError(
-        f"unknown stance source {stance!r}; {hint}use 'labels', one of {', '.join(DETECTORS)} "
-        "or the path of an .onnx model"
-    )
-
-
 def _import_fabric():
     """Import Lightning Fabric and its DDP strategy, or say how to install them (PdrError)."""
     try:
@@ -725,29 +631,27 @@ def _import_fabric():
     return Fabric, DDPStrategy
 
 
-def _sharded_worker(fabric, walks, out_dir: Path, options: dict) -> list[dict]:
+def _sharded_worker(fabric, walks, out_dir: Path, options: SmoothOptions) -> list[dict]:
     """Run one rank's share under :meth:`Fabric.launch`; rank 0 writes the summary."""
     rank, world = fabric.global_rank, fabric.world_size
     if fabric.device.type == "cpu" and "OMP_NUM_THREADS" not in os.environ:
         torch.set_num_threads(max(1, (os.cpu_count() or 1) // fabric.local_world_size))
-    options = dict(options)
-    resume, retry = options.pop("resume"), options.pop("retry_unconverged")
     plan = None
     if rank == 0:
         jobs = discover(walks, out_dir)
         clean_leftovers([out_dir])
-        todo, skipped = walks_to_do(jobs, resume, retry)
+        todo, skipped = walks_to_do(jobs, options.resume, options.retry_unconverged)
         plan = (jobs, shard(todo, world))
-        if options["progress"]:
+        if options.progress:
             print(f"pdr: {len(jobs)} walks ({_skipped_text(skipped)}), the others dealt out to "
                   f"{world} processes", file=sys.stderr, flush=True)  # fmt: skip
     jobs, shards = fabric.broadcast(plan, src=0)
     label = f"rank {rank}/{world} ({fabric.device}): "
     # the shard holds only walks to do: each rank smooths all of its share
-    smooth_jobs(shards[rank], device=fabric.device, label=label, resume=False, **options)
+    smooth_jobs(shards[rank], replace(options, device=fabric.device, resume=False), label=label)
     fabric.barrier()
     if rank == 0:
-        return _finish(out_dir, jobs, options["progress"])
+        return _finish(out_dir, jobs, options.progress)
     return read_rows(jobs)
 
 
@@ -759,14 +663,7 @@ def run_sharded(
     num_nodes: int = 1,
     accelerator: Literal["auto", "cpu", "cuda", "gpu"] = "auto",
     strategy: Literal["ddp", "ddp_spawn"] = "ddp",
-    stance: str | None = "labels",
-    config: SmootherConfig | None = None,
-    soft: bool = False,
-    batch_size: int = 8,
-    dtype: torch.dtype = torch.float64,
-    resume: bool = True,
-    retry_unconverged: bool = False,
-    progress: bool = True,
+    **options,
 ) -> list[dict]:
     """Smooth walks sharded over ``devices`` × ``num_nodes`` processes with Lightning Fabric.
 
@@ -783,14 +680,7 @@ def run_sharded(
         num_nodes: nodes.
         accelerator: ``"cpu"``, ``"cuda"``/``"gpu"`` or ``"auto"``.
         strategy: ``"ddp"`` (subprocesses re-running the command) or ``"ddp_spawn"``.
-        stance: see :func:`smooth_many`.
-        config: see :func:`smooth_many`.
-        soft: see :func:`smooth_many`.
-        batch_size: see :func:`smooth_many`.
-        dtype: see :func:`smooth_many`.
-        resume: see :func:`smooth_many`.
-        retry_unconverged: see :func:`smooth_many`.
-        progress: see :func:`smooth_many`.
+        **options: the fields of :class:`SmoothOptions` (``device`` is each rank's own).
 
     Returns:
         The summary rows, on every rank.
@@ -798,7 +688,12 @@ def run_sharded(
     Raises:
         PdrError: Lightning is not installed; see :func:`check_outputs`.
     """
-    _check_stance(stance, soft)
+    return _run_sharded(walk_paths, out, SmoothOptions(**options), devices, num_nodes,
+                        accelerator, strategy)  # fmt: skip
+
+
+def _run_sharded(walk_paths, out, options: SmoothOptions, devices: int, num_nodes: int,
+                 accelerator: str, strategy: str) -> list[dict]:  # fmt: skip
     check_outputs(walk_paths, out)
     if strategy not in ("ddp", "ddp_spawn"):
         raise PdrError(f"strategy must be 'ddp' or 'ddp_spawn', got {strategy!r}")
@@ -808,9 +703,6 @@ def run_sharded(
         accelerator=accelerator, devices=devices, num_nodes=num_nodes,
         strategy=DDPStrategy(start_method=start_method, timeout=_BARRIER_TIMEOUT),
     )  # fmt: skip
-    options = dict(stance=stance, config=config, soft=soft, batch_size=batch_size, dtype=dtype,
-                   resume=resume, retry_unconverged=retry_unconverged,
-                   progress=progress)  # fmt: skip
     return fabric.launch(_sharded_worker, walk_paths, Path(out), options)
 
 
@@ -818,40 +710,23 @@ def smooth_many(
     walk_paths_or_dir: str | Path | Sequence[str | Path],
     out_dir: str | Path,
     *,
-    stance: str | None = "labels",
-    config: SmootherConfig | None = None,
-    soft: bool = False,
-    batch_size: int = 8,
-    device: torch.device | str | None = None,
-    dtype: torch.dtype = torch.float64,
     devices: int = 1,
     num_nodes: int = 1,
     accelerator: Literal["auto", "cpu", "cuda", "gpu"] = "auto",
-    resume: bool = True,
-    retry_unconverged: bool = False,
-    progress: bool = True,
+    **options,
 ) -> list[dict]:
     """Smooth many walks and write their outputs and ``OUT/summary.csv`` (module docstring).
 
     Args:
         walk_paths_or_dir: a folder of walks, one walk, or a list of walk paths.
         out_dir: the output folder; walk ``name`` goes to ``out_dir/name``.
-        stance: ``"labels"`` (each walk's stance column), a detector (``"shoe"``,
-            ``"learned"``, an ``.onnx`` path, …: :func:`pdr.detect.registry.detect_stance`), or
-            None: labels where a walk has them, else ``"learned"`` (as ``pdr smooth``).
-        config: smoother settings; None = defaults.
-        soft: soft stance weights (the detector's probabilities) instead of a 0/1 mask.
-        batch_size: most walks per smoother call.
-        device: torch device of a single-process run (default CPU).
-        dtype: float64 (default) or float32.
         devices: processes per node; above 1 (or ``num_nodes`` above 1) the run is sharded
             with Lightning Fabric (:func:`run_sharded`) and ``device`` is ignored.
         num_nodes: nodes.
         accelerator: of a sharded run.
-        resume: skip walks whose outputs are complete and finished (:data:`FINISHED`).
-        retry_unconverged: with ``resume``, redo the finished walks that did not converge
-            (:data:`UNCONVERGED`: ``max_iterations``, ``failed``).
-        progress: progress lines on stderr, and the summary table on stdout.
+        **options: the fields of :class:`SmoothOptions` (``stance``, ``config``, ``soft``,
+            ``batch_size``, ``device``, ``dtype``, ``resume``, ``retry_unconverged``,
+            ``progress``).
 
     Returns:
         One row per walk (sorted by name): ``name``, ``samples``, ``duration_s``, ``status``
@@ -869,20 +744,14 @@ def smooth_many(
     """
     if devices < 1 or num_nodes < 1:
         raise PdrError(f"devices and num_nodes must be >= 1, got {devices} and {num_nodes}")
+    options = SmoothOptions(**options)
     if devices > 1 or num_nodes > 1:
-        return run_sharded(
-            walk_paths_or_dir, out_dir, devices=devices, num_nodes=num_nodes,
-            accelerator=accelerator, stance=stance, config=config, soft=soft,
-            batch_size=batch_size, dtype=dtype, resume=resume,
-            retry_unconverged=retry_unconverged, progress=progress,
-        )  # fmt: skip
-    _check_stance(stance, soft)
+        return _run_sharded(walk_paths_or_dir, out_dir, options, devices, num_nodes,
+                            accelerator, "ddp")  # fmt: skip
     check_outputs(walk_paths_or_dir, out_dir)
     out_dir = Path(out_dir)
     jobs = discover(walk_paths_or_dir, out_dir)
     clean_leftovers([out_dir])
     summary = _Summary(out_dir / SUMMARY_FILE, jobs)
-    smooth_jobs(jobs, stance=stance, config=config, soft=soft, batch_size=batch_size,
-                device=device, dtype=dtype, resume=resume, retry_unconverged=retry_unconverged,
-                progress=progress, on_batch=summary.update)  # fmt: skip
-    return _finish(out_dir, jobs, progress)
+    smooth_jobs(jobs, options, on_batch=summary.update)
+    return _finish(out_dir, jobs, options.progress)

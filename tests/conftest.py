@@ -8,12 +8,13 @@ from pathlib import Path
 import pytest
 import torch
 
+from pdr.resources import shared_data_root
+
 # Small-block kernels: one intra-op thread is faster, and far faster on a busy machine; the
 # smoother does the same by itself (solver.num_threads, configs/smoother/default.yaml).
 torch.set_num_threads(int(os.environ.get("PDR_NUM_THREADS", "1")))
 
-REPO = Path(__file__).resolve().parents[1]
-SHARED_DATA = Path(os.environ.get("PDR_SHARED_DATA", REPO.parent / "shared" / "data"))
+SHARED_DATA = shared_data_root()
 
 
 @pytest.fixture(scope="session")

@@ -18,12 +18,16 @@ Training samples are random crops of the training walks, each drawn from its own
 white noise per sensor, and a time stretch (gait speed): the crop is resampled at ``s`` raw
 samples per output sample and the gyro scaled by ``s`` (accelerations are not rescaled).
 Board rotations are not augmented: the features are rotation-invariant (pdr.detect.features).
+Off by default (:class:`Augment`): a lower recording rate (band-limited and resampled back),
+standing still for long, and stretches of missing (NaN) readings.
+
+Walks without a ``stance`` column are labelled from their reference positions
+(:func:`reference_stance`); walks at another rate are resampled to the model's.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,17 +45,17 @@ from pdr.detect.features import (
     normalization_stats,
     normalize,
 )
-from pdr.resources import project_root
+from pdr.detect.onnx_detector import RATE_TOLERANCE
+from pdr.detect.scores import PYSHOE_VALIDATION, PYSHOE_WALKS
+from pdr.resources import shared_data_root
 
-VAL_POSITIONS: tuple[int, ...] = (0, 5, 10, 15, 20, 25, 30, 35)
-"""Positions in the sorted pyshoe_vicon walk list that form the fixed validation split."""
+VAL_POSITIONS: tuple[int, ...] = tuple(PYSHOE_WALKS.index(n) for n in PYSHOE_VALIDATION)
+"""Positions in the sorted pyshoe_vicon walk list of :data:`pdr.detect.scores.PYSHOE_VALIDATION`."""
 
 
 def default_data_dir() -> Path:
     """``$PDR_SHARED_DATA/pyshoe_vicon``, else ``shared/data/pyshoe_vicon`` beside the repo."""
-    shared = os.environ.get("PDR_SHARED_DATA")
-    root = Path(shared) if shared else project_root().parent / "shared" / "data"
-    return root / "pyshoe_vicon"
+    return shared_data_root() / "pyshoe_vicon"
 
 
 def split_walk_dirs(data_dir: Path, val_positions=VAL_POSITIONS) -> tuple[list[Path], list[Path]]:
@@ -96,24 +100,67 @@ def label_weights(stance: np.ndarray, margin: int, walk_weight: float) -> np.nda
     return w
 
 
-def labelled(walk: Walk, margin: int, walk_weight: float) -> LabelledWalk:
-    """Make a :class:`LabelledWalk` of a walk with stance labels."""
-    if walk.stance is None:
-        raise ValueError(f"walk {walk.name!r} has no stance labels")
-    stance = np.asarray(walk.stance, dtype=bool)
+REFERENCE_SPEED_MPS = 0.1
+"""Speed of the reference below which a sample is labelled stance (:func:`reference_stance`)."""
+
+
+def reference_stance(
+    walk: Walk, speed_mps: float = REFERENCE_SPEED_MPS, window_s: float = 0.1
+) -> tuple[np.ndarray, np.ndarray]:
+    """Stance labels from the reference positions: ``(stance (T,) bool, known (T,) bool)``.
+
+    A sample is stance where the reference moved less than ``speed_mps`` m/s on average over
+    the ``window_s`` s centred on it (``|p(t + h) − p(t − h)| / 2h``: the positions' noise is
+    divided by the window, not amplified as a derivative would); ``known`` is False where a
+    sample of the window is untracked (NaN) or outside the walk. For walks with a reference but
+    no labels.
+    """
+    h = max(1, int(round(window_s * walk.rate / 2)))
+    n = walk.n_samples
+    speed = np.full(n, np.nan)
+    if n > 2 * h:
+        step = np.linalg.norm(walk.ref_p[2 * h :] - walk.ref_p[: -2 * h], axis=1)
+        speed[h : n - h] = step / (walk.t[2 * h :] - walk.t[: -2 * h])
+    tracked = np.isfinite(walk.ref_p).all(axis=1)
+    known = np.isfinite(speed) & (np.convolve(~tracked, np.ones(2 * h + 1), "same") == 0)
+    return known & (np.nan_to_num(speed, nan=np.inf) < speed_mps), known
+
+
+def labelled(walk: Walk, margin: int, walk_weight: float, ref_weight: float) -> LabelledWalk:
+    """Make a :class:`LabelledWalk` of a walk with stance labels, or else with a reference.
+
+    Labels are the ``stance`` column (loss weight ``walk_weight``) or, without one,
+    :func:`reference_stance` (loss weight ``ref_weight``; 0 where the reference is missing).
+    """
+    if walk.stance is not None:
+        stance, weight = np.asarray(walk.stance, dtype=bool), walk_weight
+        known = np.ones(stance.shape, dtype=bool)
+    elif walk.ref_p is not None:
+        (stance, known), weight = reference_stance(walk), ref_weight
+    else:
+        raise ValueError(f"walk {walk.name!r} has neither stance labels nor reference positions")
     return LabelledWalk(
         walk.name, walk.t, walk.gyr, walk.acc, walk.array.r_sb, walk.gravity(), stance,
-        label_weights(stance, margin, walk_weight),
+        label_weights(stance, margin, weight) * known,
     )  # fmt: skip
 
 
-def read_pyshoe(path: Path, margin: int, vicon_weight: float) -> LabelledWalk:
-    """Read a pyshoe VICON walk; ``vicon``-labelled walks get weight ``vicon_weight``."""
+def read_labelled(path: Path, margin: int, vicon_weight: float, rate_hz: float) -> LabelledWalk:
+    """Read a walk for training, at ``rate_hz``.
+
+    A walk whose median rate is more than :data:`pdr.detect.onnx_detector.RATE_TOLERANCE` off is
+    resampled. Labels from the ``vicon`` detector or from the reference weigh ``vicon_weight``,
+    others 1. Sampling warnings (pyshoe's jittery time stamps, meta.json) are silenced.
+    """
+    from pdr.data.resample import resample
+
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # pyshoe's jittery time stamps are known (meta.json)
+        warnings.simplefilter("ignore")
         walk = read_walk(path)
+        if abs(walk.rate / rate_hz - 1.0) > RATE_TOLERANCE:
+            walk = resample(walk, rate_hz)
     vicon = walk.meta.get("source_best_detector") == "vicon"
-    return labelled(walk, margin, vicon_weight if vicon else 1.0)
+    return labelled(walk, margin, vicon_weight if vicon else 1.0, vicon_weight)
 
 
 @dataclass(frozen=True)
@@ -123,6 +170,12 @@ class Augment:
     Attributes:
         gyr_bias: rad/s.  acc_bias: m/s².  gyr_noise: rad/s.  acc_noise: m/s².
         scale: relative scale-factor error.  stretch: (min, max) time-stretch factor.
+        rate_prob: share of crops band-limited to a recording rate drawn from ``rates`` (Hz)
+            (:func:`band_limit`).
+        stand_prob: share of crops in which a stance sample is held for ``stand_s`` (min, max)
+            s (standing still long; labelled stance).
+        missing_prob: share of crops with a stretch of ``missing_s`` (min, max) s of missing
+            (NaN) readings, weight 0 there.
 
     """
 
@@ -132,6 +185,35 @@ class Augment:
     acc_noise: float = 0.05
     scale: float = 0.01
     stretch: tuple[float, float] = (0.85, 1.2)
+    rate_prob: float = 0.0
+    rates: tuple[float, float] = (50.0, 200.0)
+    stand_prob: float = 0.0
+    stand_s: tuple[float, float] = (2.0, 10.0)
+    missing_prob: float = 0.0
+    missing_s: tuple[float, float] = (0.05, 1.0)
+
+
+def band_limit(x: np.ndarray, rate_hz: float, to_hz: float, phase: float) -> np.ndarray:
+    """``x (n, ...)`` sampled at ``rate_hz`` as if recorded at ``to_hz`` and resampled back.
+
+    A zero-phase order-4 Butterworth at 0.4·``to_hz`` (the recorder's anti-aliasing), samples
+    at ``to_hz`` starting ``phase`` ∈ [0, 1) of its period in, and linear interpolation onto
+    the original grid (what the detector's resampling does): the information a walk recorded at
+    ``to_hz`` carries, on the model's grid.
+    """
+    from scipy.signal import butter, sosfiltfilt
+
+    n = len(x)
+    if to_hz >= rate_hz or n < 16:
+        return x
+    sos = butter(4, 0.4 * to_hz, fs=rate_hz, output="sos")
+    y = sosfiltfilt(sos, x, axis=0)
+    step = rate_hz / to_hz
+    u = np.arange(phase * step, n - 1, step)
+    flat = y.reshape(n, -1)
+    low = np.stack([np.interp(u, np.arange(n), c) for c in flat.T], axis=1)
+    back = np.stack([np.interp(np.arange(n), u, c) for c in low.T], axis=1)
+    return back.reshape(x.shape)
 
 
 class CropDataset(Dataset):
@@ -144,12 +226,22 @@ class CropDataset(Dataset):
 
     def __init__(
         self, walks: list[LabelledWalk], length: int, warmup: int, window: int,
-        mean: np.ndarray, std: np.ndarray, augment: Augment,
+        mean: np.ndarray, std: np.ndarray, augment: Augment, rate_hz: float = 200.0,
     ):  # fmt: skip
         self.walks, self.length, self.warmup, self.window = walks, length, warmup, window
-        self.mean, self.std, self.augment = mean, std, augment
+        self.mean, self.std, self.augment, self.rate_hz = mean, std, augment, rate_hz
         sizes = np.array([len(w.stance) for w in walks], dtype=np.float64)
         self.p_walk = sizes / sizes.sum()
+
+    def _stand_still(self, u: np.ndarray, wk: LabelledWalk, rng) -> np.ndarray:
+        """``u`` with a labelled stance sample held for ``stand_s`` s (standing still long)."""
+        near = np.rint(np.minimum(u, len(wk.stance) - 1)).astype(int)
+        still = np.flatnonzero(wk.stance[near] & (wk.weight[near] > 0))
+        if still.size == 0:
+            return u
+        j = int(rng.choice(still))
+        m = int(round(rng.uniform(*self.augment.stand_s) * self.rate_hz))
+        return np.concatenate([u[:j], np.full(m, u[j]), u[j:]])[: len(u)]
 
     def __len__(self) -> int:
         return 2**62  # indexed by seed
@@ -164,6 +256,8 @@ class CropDataset(Dataset):
         span = (n - 1) * s
         start = rng.uniform(0.0, max(t_len - 1 - span, 0.0))
         u = start + np.arange(n) * s
+        if a.stand_prob and rng.random() < a.stand_prob:
+            u = self._stand_still(u, wk, rng)
         inside = u <= t_len - 1
         u = np.minimum(u, t_len - 1)
         i0 = np.floor(u).astype(int)
@@ -182,6 +276,15 @@ class CropDataset(Dataset):
         gyr = gyr + a.gyr_noise * rng.standard_normal(gyr.shape)
         acc = acc + a.acc_bias * rng.standard_normal((k, 3))
         acc = acc + a.acc_noise * rng.standard_normal(acc.shape)
+        if a.rate_prob and rng.random() < a.rate_prob:
+            to_hz, phase = rng.uniform(*a.rates), rng.random()
+            gyr = band_limit(gyr, self.rate_hz, to_hz, phase)
+            acc = band_limit(acc, self.rate_hz, to_hz, phase)
+        if a.missing_prob and rng.random() < a.missing_prob:
+            m = int(round(rng.uniform(*a.missing_s) * self.rate_hz))
+            j = int(rng.integers(self.warmup // 2, n - 1))
+            gyr[j : j + m] = acc[j : j + m] = np.nan
+            w[j : j + m] = 0.0
         x = normalize(
             compute_features(gyr, acc, wk.r_sb, window=self.window, gravity=wk.gravity),
             self.mean, self.std,
@@ -285,7 +388,7 @@ def simulated_walks(spec: SimSpec, rate_hz: float, held_out: bool) -> list[Label
                     walk = resample(walk, rate_hz)
                 out.append(
                     dataclasses.replace(
-                        labelled(walk, 0, spec.weight), group=f"sim/{preset}/{speed}"
+                        labelled(walk, 0, spec.weight, spec.weight), group=f"sim/{preset}/{speed}"
                     )
                 )
     return out
@@ -351,8 +454,12 @@ class StanceDataModule(L.LightningDataModule):
         train_dirs, val_dirs = split_walk_dirs(self.data_dir, hp.val_positions)
         if hp.max_train_walks is not None:
             train_dirs = train_dirs[: hp.max_train_walks]
-        self.train_walks = [read_pyshoe(d, hp.ignore_margin, hp.vicon_weight) for d in train_dirs]
-        self.val_walks = [read_pyshoe(d, hp.ignore_margin, hp.vicon_weight) for d in val_dirs]
+
+        def read(d: Path) -> LabelledWalk:
+            return read_labelled(d, hp.ignore_margin, hp.vicon_weight, self.rate_hz)
+
+        self.train_walks = [read(d) for d in train_dirs]
+        self.val_walks = [read(d) for d in val_dirs]
         if self.sim.walks:
             self.train_walks += simulated_walks(self.sim, self.rate_hz, held_out=False)
         feats = [
@@ -379,7 +486,7 @@ class StanceDataModule(L.LightningDataModule):
         warmup = max(int(round(hp.warmup_s * self.rate_hz)), feature_context(self.window))
         ds = CropDataset(
             self.train_walks, int(round(hp.crop_s * self.rate_hz)), warmup, self.window,
-            self.feature_mean, self.feature_std, self.augment,
+            self.feature_mean, self.feature_std, self.augment, self.rate_hz,
         )  # fmt: skip
         return DataLoader(
             ds, batch_size=hp.batch_size, sampler=SeedSampler(hp.samples_per_epoch, hp.seed),

@@ -19,73 +19,40 @@ trial against VICON (the labels of (c) are that detector's output). On the valid
 are per-trial ceilings; on ``train``/``all`` the learned model and SHOE's threshold were fitted to
 (some of) them. Prints a Markdown table (per walk, then the median over walks) and writes the
 numbers as JSON.
+
+The walks, splits, stance masks, both estimators and the medians are those of the evaluation
+harness :mod:`pdr.bench.datasets` (the EKF batched over walks, the smoother one walk per call).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import time
-import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from pdr.bench.datasets import (
+    dataset_dir,
+    median,
+    read_walks,
+    run_ekf,
+    run_smoother,
+    walk_stances,
+)
 from pdr.config import load_config
 from pdr.data.atomic import write_text_atomic
-from pdr.data.io import read_walk
-from pdr.data.trajectory import Trajectory
-from pdr.data.walk import Walk, to_batch
+from pdr.data.walk import Walk
 from pdr.detect.registry import detect_stance, tune_threshold
-from pdr.ekf import EkfConfig, run_ekf
-from pdr.metrics import evaluate
+from pdr.detect.scores import PYSHOE_TRAIN, PYSHOE_VALIDATION
 from pdr.resources import config_path
-from training.data import default_data_dir, split_walk_dirs
+from pdr.smooth.config import SmootherConfig
 
 SOURCES: tuple[str, ...] = ("learned", "shoe", "labels")
 ESTIMATORS: tuple[str, ...] = ("ekf", "smoother")
-
-
-def read_walks(dirs: Sequence[Path]) -> list[Walk]:
-    """Read pyshoe VICON walks (their known timing quirks not warned about: see meta.json)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return [read_walk(d) for d in dirs]
-
-
-def ekf_armse(
-    walks: Sequence[Walk], stances: Sequence[np.ndarray], config: EkfConfig | None = None
-) -> list[float]:
-    """Return the pyshoe 2-D ARMSE (m) of the EKF on each walk with its stance mask, walks batched.
-
-    The filter is causal, so a walk's estimate is the same alone or padded in a batch. Walks are
-    batched by gravity (``run_ekf`` takes one value).
-
-    Args:
-        walks: B walks of one array geometry, with ``ref_p``.
-        stances: per walk ``(T,)`` bool stance mask.
-        config: EKF options; None uses the defaults.
-    """
-    out = [float("nan")] * len(walks)
-    gravities = [w.gravity() for w in walks]
-    for g in sorted(set(gravities)):
-        idx = [i for i, gi in enumerate(gravities) if gi == g]
-        batch = to_batch([walks[i] for i in idx])
-        zv = torch.zeros(batch.t.shape, dtype=torch.bool)
-        for b, i in enumerate(idx):
-            zv[b, : walks[i].n_samples] = torch.from_numpy(np.asarray(stances[i], dtype=bool))
-        res = run_ekf(batch, zv, gravity=g, config=config)
-        for b, i in enumerate(idx):
-            w, n = walks[i], walks[i].n_samples
-            traj = Trajectory(
-                t=w.t, p_l=res.p_l[b, :n].numpy(), q_lb=res.q_lb[b, :n].numpy(),
-                v_l=res.v_l[b, :n].numpy(),
-            )  # fmt: skip
-            out[i] = float(evaluate(w, traj)["armse_2d_m"])
-    return out
-
+METRIC = "armse_2d_m"
 
 EKF_THRESHOLDS: tuple[float, ...] = tuple(np.round(np.arange(0.30, 0.91, 0.05), 2).tolist())
 """Stance-probability thresholds :func:`ekf_threshold` tries."""
@@ -103,57 +70,29 @@ def ekf_threshold(
 
     Returns:
         The threshold (the lowest of any tie) and the median ARMSE (m) of every threshold,
-        keyed ``"0.70"`` etc.
+        keyed ``"0.70"`` etc. (diverged walks left out of the median).
     """
     medians = {
-        f"{thr:.2f}": float(np.median(ekf_armse(walks, [p >= thr for p in probs]))) for thr in grid
+        f"{thr:.2f}": median(run_ekf(walks, [p >= thr for p in probs], METRIC)) for thr in grid
     }
     best = min(medians, key=medians.get)
     return float(best), medians
 
 
-def smoother_armse(walk: Walk, stance: np.ndarray, config) -> dict:
-    """Smooth one walk: ``armse_2d_m`` (None on failure), ``status``, ``iterations``, ``seconds``.
-
-    A failure is reported as ``error`` (exception type and message), not raised.
-    """
-    from pdr.smooth.api import smooth
-
-    t0 = time.perf_counter()
-    try:
-        (res,) = smooth([walk], [stance], config)
-    except Exception as e:  # noqa: BLE001 (reported per walk, the table goes on)
-        return {"armse_2d_m": None, "error": f"{type(e).__name__}: {e}",
-                "seconds": time.perf_counter() - t0}  # fmt: skip
-    return {
-        "armse_2d_m": float(evaluate(walk, res.trajectory)["armse_2d_m"]),
-        "status": res.status.name,
-        "reason": res.reason,
-        "iterations": int(res.iterations),
-        "seconds": time.perf_counter() - t0,
-    }
-
-
 def stance_masks(
-    walk: Walk, shoe_threshold: float, detector: str, learned_threshold: float | None = None
-) -> dict[str, np.ndarray]:
-    """The stance masks of :data:`SOURCES` for one walk (learned: None = the card's threshold)."""
+    walks: Sequence[Walk], shoe_threshold: float, detector: str, learned_threshold: float | None
+) -> dict[str, list[np.ndarray]]:
+    """Per source of :data:`SOURCES` the walks' stance masks (learned: None = the card's)."""
     return {
-        "learned": detect_stance(walk, detector, threshold=learned_threshold).stance,
-        "shoe": detect_stance(walk, "shoe", threshold=shoe_threshold).stance,
-        "labels": np.asarray(walk.stance, dtype=bool),
+        "learned": walk_stances(walks, detector, learned_threshold)[0],
+        "shoe": [detect_stance(w, "shoe", threshold=shoe_threshold).stance for w in walks],
+        "labels": walk_stances(walks, None)[0],
     }
-
-
-def median(values: Sequence[float | None]) -> float | None:
-    """Median of the values that are not None (None if there are none)."""
-    v = [x for x in values if x is not None]
-    return float(np.median(v)) if v else None
 
 
 def evaluate_downstream(
     walks: Sequence[Walk], train_walks: Sequence[Walk], estimators: Sequence[str],
-    detector: str = "learned", smoother_config=None, log=print,
+    detector: str = "learned", smoother_config: SmootherConfig | None = None, log=print,
 ) -> dict:  # fmt: skip
     """Compute the table of the module docstring (JSON-ready dict).
 
@@ -162,29 +101,25 @@ def evaluate_downstream(
         train_walks: the walks SHOE's single threshold is tuned on.
         estimators: a subset of :data:`ESTIMATORS`.
         detector: the learned detector (``"learned"`` or an ``.onnx`` path).
-        smoother_config: a :class:`pdr.smooth.config.SmootherConfig` (None: the shipped
-            default YAML).
+        smoother_config: the smoother's settings (None: the shipped default YAML).
         log: progress output (one line per smoothed walk).
     """
-    from pdr.smooth.config import SmootherConfig
-
     cfg = smoother_config or load_config(SmootherConfig, config_path("smoother", "default.yaml"))
     shoe = tune_threshold(train_walks, "shoe")
     learned_threshold = cfg.stance.learned_threshold
-    masks = [stance_masks(w, shoe.threshold, detector, learned_threshold) for w in walks]
+    masks = stance_masks(walks, shoe.threshold, detector, learned_threshold)
     rows = {w.name: {"source_best_error_m": w.meta.get("source_best_error_m")} for w in walks}
     if "ekf" in estimators:
         for src in SOURCES:
-            err = ekf_armse(walks, [m[src] for m in masks])
-            for w, e in zip(walks, err, strict=True):
+            for w, e in zip(walks, run_ekf(walks, masks[src], METRIC), strict=True):
                 rows[w.name].setdefault("ekf", {})[src] = e
     runs: dict[str, dict] = {}
     if "smoother" in estimators:
-        for w, m in zip(walks, masks, strict=True):
+        for i, w in enumerate(walks):
             for src in SOURCES:
-                r = smoother_armse(w, m[src], cfg)
+                (r,) = run_smoother([w], [masks[src][i]], cfg, METRIC)
                 runs[f"{w.name}/{src}"] = r
-                rows[w.name].setdefault("smoother", {})[src] = r["armse_2d_m"]
+                rows[w.name].setdefault("smoother", {})[src] = r["smoother_m"]
                 log(f"smoother {w.name} {src}: {r}")
     med: dict = {"source_best_error_m": median([r["source_best_error_m"] for r in rows.values()])}
     for est in estimators:
@@ -233,7 +168,10 @@ def main(argv: list[str] | None = None) -> int:
         "--estimators", default=",".join(ESTIMATORS), help="comma-separated subset of ekf,smoother"
     )
     parser.add_argument("--detector", default="learned", help="learned or an .onnx path")
-    parser.add_argument("--data-dir", default=None, help="pyshoe_vicon folder")
+    parser.add_argument(
+        "--data-dir", default=None,
+        help="pyshoe_vicon folder (default: under $PDR_SHARED_DATA, else ../shared/data)",
+    )  # fmt: skip
     parser.add_argument(
         "--smoother-config", default=None,
         help="smoother YAML (default configs/smoother/default.yaml; real walks with detected "
@@ -246,17 +184,15 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser.error(f"unknown estimator(s): {', '.join(sorted(unknown))}")
     torch.set_num_threads(1)
-    train_dirs, val_dirs = split_walk_dirs(Path(args.data_dir or default_data_dir()))
-    train = read_walks(train_dirs)
+    base = Path(args.data_dir) if args.data_dir else dataset_dir("pyshoe")
+    train = read_walks([base / n for n in PYSHOE_TRAIN])
     if args.walks == "train":
         walks = train
     else:
-        val = read_walks(val_dirs)
+        val = read_walks([base / n for n in PYSHOE_VALIDATION])
         walks = val if args.walks == "val" else sorted(val + train, key=lambda w: w.name)
     smoother_config = None
     if args.smoother_config:
-        from pdr.smooth.config import SmootherConfig
-
         smoother_config = load_config(SmootherConfig, args.smoother_config)
     result = evaluate_downstream(walks, train, estimators, args.detector, smoother_config)
     result["walk_set"] = args.walks

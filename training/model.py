@@ -83,6 +83,10 @@ class StanceDetectorModule(L.LightningModule):
         weight_decay: AdamW weight decay.
         pos_weight: BCE weight of stance samples (None: the swing/stance ratio of the training
             data, from the data module).
+        init_from: fine-tune: start from the network of this ONNX detector (e.g. the shipped
+            ``models/stance_detector.onnx``), and standardize the features with the
+            normalization constants of its card (the ``.json`` beside it) instead of the
+            training walks' own. Its architecture, rate and feature window must be these.
 
     """
 
@@ -95,6 +99,7 @@ class StanceDetectorModule(L.LightningModule):
         lr: float = 3e-3,
         weight_decay: float = 1e-4,
         pos_weight: float | None = None,
+        init_from: str | None = None,
     ):
         super().__init__()
         self.save_hyperparameters()
@@ -102,12 +107,26 @@ class StanceDetectorModule(L.LightningModule):
         self.lookahead = lookahead
         self.register_buffer("pos_weight", torch.tensor(1.0 if pos_weight is None else pos_weight))
         self._val: dict[int, list[float]] = {}
+        self._card = load_onnx_weights(self.net, init_from, lookahead) if init_from else None
 
     def setup(self, stage: str) -> None:
-        """Take the class balance from the data module where ``pos_weight`` was not given."""
+        """Take the class balance and a fine-tuned detector's normalization (``init_from``).
+
+        The class balance comes from the data module where ``pos_weight`` was not given.
+        """
         dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
         if self.hparams.pos_weight is None and dm is not None and stage == "fit":
             self.pos_weight.fill_(dm.negative_positive_ratio())
+        if self._card is not None and dm is not None:
+            card = self._card
+            if card["rate_hz"] != dm.rate_hz or card["feature_window"] != dm.window:
+                raise ValueError(
+                    f"{self.hparams.init_from}: the detector is for {card['rate_hz']} Hz and a "
+                    f"{card['feature_window']}-sample feature window, the data module for "
+                    f"{dm.rate_hz} Hz and {dm.window} (set data.rate_hz / feature_window_s)"
+                )
+            dm.feature_mean = np.asarray(card["normalization"]["mean"])
+            dm.feature_std = np.asarray(card["normalization"]["std"])
 
     def on_fit_start(self) -> None:
         """Start the clock of the training time recorded in checkpoints."""
@@ -186,3 +205,35 @@ class StanceDetectorModule(L.LightningModule):
         steps = self.trainer.estimated_stepping_batches
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(int(steps), 1))
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+
+
+def load_onnx_weights(net: StanceTCN, path: str, lookahead: int) -> dict:
+    """Copy the weights of an exported ONNX detector into ``net``; returns its card (dict).
+
+    The ONNX initializers carry the module's parameter names (``net.blocks.0.conv.weight``, …):
+    every parameter of ``net`` must be there with its shape, and the card's look-ahead must be
+    ``lookahead``; otherwise a ValueError names what differs.
+    """
+    import json
+    from pathlib import Path
+
+    import onnx
+    from onnx import numpy_helper
+
+    weights = {
+        i.name.removeprefix("net."): numpy_helper.to_array(i)
+        for i in onnx.load(path).graph.initializer
+    }
+    state = net.state_dict()
+    for name, value in state.items():
+        if name not in weights or weights[name].shape != tuple(value.shape):
+            got = weights[name].shape if name in weights else "missing"
+            raise ValueError(
+                f"{path}: parameter {name} {tuple(value.shape)} of the configured network is "
+                f"{got} there: set model.hidden / kernel_size / dilations to its architecture"
+            )
+    net.load_state_dict({n: torch.from_numpy(weights[n].copy()) for n in state})
+    card = json.loads(Path(path).with_suffix(".json").read_text())
+    if card["lookahead"] != lookahead:
+        raise ValueError(f"{path}: look-ahead {card['lookahead']}, configured {lookahead}")
+    return card

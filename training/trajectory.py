@@ -57,7 +57,7 @@ from pdr.ekf.differentiable import initial_covariance, soft_ekf
 from pdr.errors import PdrError
 from pdr.geometry import quat_to_matrix
 from pdr.metrics import armse_2d
-from training.data import default_data_dir, label_weights, split_walk_dirs
+from training.data import default_data_dir, labelled, split_walk_dirs
 from training.export import load_checkpoint
 
 WARMUP = 200
@@ -82,9 +82,13 @@ class TrainingWalk:
 
 
 def prepare(walk: Walk, crop: int, margin: int, vicon_weight: float) -> TrainingWalk:
-    """Precompute a walk's fixed inputs and crop starts (labelled stance, reference present)."""
-    labels = np.asarray(walk.stance, dtype=bool)
+    """Precompute a walk's fixed inputs and crop starts (labelled stance, reference present).
+
+    Labels: the ``stance`` column, or without one :func:`training.data.reference_stance`.
+    """
     vicon = walk.meta.get("source_best_detector") == "vicon"
+    lab = labelled(walk, margin, vicon_weight if vicon else 1.0, vicon_weight)
+    labels = lab.stance
     batch = to_batch([walk])
     omega, f = combine_sensors(batch)
     res = run_ekf(batch, torch.from_numpy(labels)[None], gravity=walk.gravity())
@@ -99,8 +103,8 @@ def prepare(walk: Walk, crop: int, margin: int, vicon_weight: float) -> Training
     s = np.arange(WARMUP, walk.n_samples - crop)
     starts = s[labels[s] & window_ok[s]]
     return TrainingWalk(
-        walk, labels, label_weights(labels, margin, vicon_weight if vicon else 1.0), omega[0],
-        f[0], x0, quat_to_matrix(res.q_lb[0]).numpy(), cov_b, starts,
+        walk, labels, lab.weight, omega[0], f[0], x0, quat_to_matrix(res.q_lb[0]).numpy(), cov_b,
+        starts,
     )  # fmt: skip
 
 
@@ -142,8 +146,8 @@ class Trainer:
             warnings.simplefilter("ignore")  # pyshoe's known timing quirks (meta.json)
             walks = [read_walk(d) for d in train_dirs]
         for i, (d, w) in enumerate(zip(train_dirs, walks, strict=True)):
-            if w.stance is None or w.ref_p is None:
-                raise PdrError(f"{d}: the trajectory training needs stance labels and ref_p")
+            if w.ref_p is None:
+                raise PdrError(f"{d}: the trajectory training needs reference positions (ref_p)")
             if abs(w.rate / self.rate - 1.0) > RATE_TOLERANCE:  # the network's rate
                 walks[i] = resample(w, self.rate)
         names = args.inner_val.split(",") if args.inner_val else PYSHOE_INNER_VALIDATION

@@ -1,6 +1,8 @@
-# Smoother settings (pdr.smooth.config.SmootherConfig); every key is documented there.
+# Smoother settings for a calibrated MEMS array with clean stance (pdr.smooth.config.SmootherConfig,
+# whose defaults this file equals). Every key: docs/configuration.md; where the values came
+# from: docs/tuning.md, "default.yaml". Unknown keys are an error.
 # sigma_*: standard deviation of one sample; density_*: continuous-time density (unit·√s),
-# scaled with each sample period as pdr/smooth/factors.py states. Unknown keys are an error.
+# scaled with each sample period as pdr/smooth/factors.py states.
 gravity: 9.81          # m/s², |g_L|; a walk's meta.json "gravity" wins
 weak_ratio: 0.1        # a bias whose marginal std exceeds this fraction of its prior std is weak
 time_stamps: actual    # actual | regular (a steady clock fitted to jittery stamps)
@@ -38,13 +40,11 @@ solver:                    # Levenberg-Marquardt, rules in pdr/smooth/solver.py
   max_iterations: 30
   ftol: 1.0e-10            # |F - F'| (a trial step) or the predicted decrease <= ftol·F
   xtol: 1.0e-10            # ‖δ‖ <= xtol·(‖x‖ + xtol)
-  gtol: 1.0e-10            # max_j |g_j| / sqrt(H_jj·2F) (cosine of r, J's columns); 1e-8 stopped a pyshoe walk 1.3 mm early
+  gtol: 1.0e-10            # max_j |g_j|/sqrt(H_jj·2F); 1e-8 stopped early (docs/tuning.md)
   damping: marquardt       # marquardt (D = diag H) | identity
   initial_damping: 1.0e-16
   max_damping: 1.0e+12
   min_diagonal: 1.0e-6
   chunk_nodes: 200000      # rows per torch.func Jacobian evaluation (memory bound)
-  linear_solver: auto      # auto | cr | seq: block-tridiagonal factorization (pdr/smooth/blocktri.py);
-                           # auto = seq on CPU (in place, less memory), cr on GPU
-  num_threads: 1           # torch CPU threads while smoothing (0 = leave torch's setting);
-                           # small blocks: more threads only add synchronisation on a busy CPU
+  linear_solver: auto      # auto (seq on CPU: in place, less memory; cr on GPU) | cr | seq
+  num_threads: 1           # torch CPU threads (0: torch's); small blocks: see docs/performance.md

@@ -1,0 +1,28 @@
+"""Benchmarks, and the process-memory helpers they share (Linux ``/proc``).
+
+:mod:`~pdr.bench.blocktri_bench` (the linear solve), :mod:`~pdr.bench.smoother_bench` (the whole
+smoother), :mod:`~pdr.bench.faults` (injected faults), :mod:`~pdr.bench.datasets` (the data sets).
+"""
+
+from __future__ import annotations
+
+
+def rss_mib(field_name: str) -> float:
+    """A field (``VmRSS``: resident size, ``VmHWM``: its peak) of ``/proc/self/status``, MiB."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith(field_name + ":"):
+                return int(line.split()[1]) / 1024
+    raise OSError(f"no {field_name} in /proc/self/status")
+
+
+def reset_peak_rss() -> float:
+    """Reset the peak resident size (``VmHWM``) to the current one; returns the current, MiB."""
+    with open("/proc/self/clear_refs", "w") as f:
+        f.write("5")
+    return rss_mib("VmRSS")
+
+
+def peak_rss_since(base: float) -> float:
+    """Peak resident size above ``base`` (from :func:`reset_peak_rss`), MiB."""
+    return rss_mib("VmHWM") - base

@@ -68,8 +68,10 @@ import scipy.sparse
 import scipy.sparse.linalg
 import torch
 
+from pdr.bench import peak_rss_since, reset_peak_rss
 from pdr.errors import PdrError
 from pdr.smooth.blocktri import Method, blocktri_cholesky
+from pdr.smooth.device import sync
 
 Tensor = torch.Tensor
 
@@ -143,11 +145,6 @@ def to_csc(diag: Tensor, sub: Tensor) -> scipy.sparse.csc_matrix:
     return coo.tocsc()
 
 
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-
-
 def _timed(
     fn: Callable[[], object], repeats: int, device: torch.device
 ) -> tuple[list[float], list[float], object]:
@@ -155,10 +152,10 @@ def _timed(
     out = fn()
     wall, cpu = [], []
     for _ in range(repeats):
-        _sync(device)
+        sync(device)
         t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
-        _sync(device)
+        sync(device)
         wall.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
     return wall, cpu, out
@@ -252,27 +249,16 @@ def bench_case(
     return _fill(Record(group, method, n, n_nodes, batch, dtype), wall, cpu, device)
 
 
-def _rss_mib(field_name: str) -> float:
-    """A field (``VmRSS``, ``VmHWM``) of ``/proc/self/status`` in MiB (Linux)."""
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith(field_name + ":"):
-                return int(line.split()[1]) / 1024
-    raise OSError(f"no {field_name} in /proc/self/status")
-
-
 def _memory_child(n: int, n_nodes: int, method: Method, threads: int, queue) -> None:
     torch.set_num_threads(threads)
-    with open("/proc/self/clear_refs", "w") as f:
-        f.write("5")  # resets the peak (VmHWM) to the current resident size
-    base = _rss_mib("VmRSS")
+    base = reset_peak_rss()
     gen = torch.Generator().manual_seed(0)
     diag, sub, rhs = random_problem(1, n_nodes, n, torch.float64, gen)
     input_mb = sum(t.numel() * t.element_size() for t in (diag, sub, rhs)) / 2**20
     t0, c0 = time.perf_counter(), time.process_time()
     _ours(diag, sub, rhs, method)
     elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
-    queue.put((elapsed, cpu, _rss_mib("VmHWM") - base, input_mb))
+    queue.put((elapsed, cpu, peak_rss_since(base), input_mb))
 
 
 def bench_memory(n: int, n_nodes: int, method: Method, threads: int) -> Record:

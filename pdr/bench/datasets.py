@@ -20,7 +20,15 @@ row per walk and the medians, and writes the same as JSON.
   walk's ``strides.csv`` (found / total; the table's last row sums them).
 
 Both estimators get the same stance mask. The smoother solves walks in batches of
-``--batch-size`` walks of similar length (the pyshoe and koroglu walks are all K = 1).
+``--batch-size`` walks of similar length (the pyshoe and koroglu walks are all K = 1); a walk it
+refuses (:class:`~pdr.errors.PdrError`, e.g. no stance phase) gets status ``error``, its
+message in ``reason``. The EKF runs on all walks at once (batched by gravity; it is causal, so a
+walk's estimate is the same alone).
+
+The functions here are the one evaluation harness of pdr: the data root
+(:func:`pdr.resources.shared_data_root`: ``$PDR_SHARED_DATA``, else ``../shared/data``), the
+splits (:mod:`pdr.detect.scores`), the readers, the stance masks, both estimators' errors and
+the medians; ``python -m training downstream`` (``training/downstream.py``) uses them too.
 
 JSON (schema ``"pdr-datasets/1"``)::
 
@@ -28,8 +36,8 @@ JSON (schema ``"pdr-datasets/1"``)::
      "detector": str | null, "rate_hz": float | null, "soft": bool,
      "rows": [{"walk": str, "duration_s": float, "stance_frac": float,
         "smoother_m": float | null, "ekf_m": float | null, "source_m": float | null,
-        "metric": "armse_2d_m" | "ate_rmse_2d_m", "iterations": int, "status": str,
-        "smoother_s": float, "strides_found": int, "strides_total": int}],
+        "metric": "armse_2d_m" | "ate_rmse_2d_m", "iterations": int | null, "status": str,
+        "reason": str, "smoother_s": float, "strides_found": int, "strides_total": int}],
      "median": {"smoother_m": float, "ekf_m": float, "source_m": float | null}}
 """
 
@@ -45,12 +53,14 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import torch
 
 from pdr.config import load_config
 from pdr.data.atomic import write_text_atomic
 from pdr.data.io import read_walk
 from pdr.data.resample import resample
-from pdr.data.walk import Walk
+from pdr.data.trajectory import Trajectory
+from pdr.data.walk import Walk, to_batch
 from pdr.detect.registry import detect_stance, is_learned
 from pdr.detect.scores import (
     PYSHOE_INNER_VALIDATION,
@@ -59,9 +69,10 @@ from pdr.detect.scores import (
     PYSHOE_WALKS,
     stride_recall,
 )
-from pdr.ekf import ekf_trajectory
+from pdr.ekf import run_ekf as ekf_batch
+from pdr.errors import PdrError
 from pdr.metrics import evaluate
-from pdr.resources import project_root
+from pdr.resources import shared_data_root
 from pdr.smooth.api import smooth
 from pdr.smooth.config import SmootherConfig
 
@@ -70,9 +81,9 @@ METRIC = {"pyshoe": "armse_2d_m", "koroglu": "ate_rmse_2d_m"}
 _DIRS = {"pyshoe": "pyshoe_vicon", "koroglu": "koroglu_gx5_raw"}
 
 
-def data_root() -> Path:
-    """``shared/data`` beside the repository."""
-    return project_root().parent / "shared" / "data"
+def dataset_dir(dataset: str, root: Path | None = None) -> Path:
+    """The folder of a dataset's walks under ``root`` (None: :func:`shared_data_root`)."""
+    return (root or shared_data_root()) / _DIRS[dataset]
 
 
 def walk_names(dataset: str, walks: str = "all", root: Path | None = None) -> list[str]:
@@ -85,15 +96,20 @@ def walk_names(dataset: str, walks: str = "all", root: Path | None = None) -> li
                      "inner": PYSHOE_INNER_VALIDATION}[walks])  # fmt: skip
     if walks != "all":
         raise ValueError(f"{dataset} has no train/val split; use --walks all")
-    return sorted(p.name for p in ((root or data_root()) / _DIRS[dataset]).iterdir() if p.is_dir())
+    return sorted(p.name for p in dataset_dir(dataset, root).iterdir() if p.is_dir())
+
+
+def read_walks(dirs: Sequence[Path]) -> list[Walk]:
+    """Read walks, their known timing quirks not warned about (pyshoe: see its meta.json)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return [read_walk(d) for d in dirs]
 
 
 def load_walks(dataset: str, names: Sequence[str], root: Path | None = None) -> list[Walk]:
-    """Read walks of ``dataset`` (the sampling warnings of the pyshoe walks are silenced)."""
-    base = (root or data_root()) / _DIRS[dataset]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return [read_walk(base / n) for n in names]
+    """Read the walks ``names`` of ``dataset`` (:func:`read_walks`)."""
+    base = dataset_dir(dataset, root)
+    return read_walks([base / n for n in names])
 
 
 def walk_stances(
@@ -113,8 +129,7 @@ def walk_stances(
         return masks, masks  # with soft too: a 0/1 mask weighs as the mask
     if soft and not is_learned(detector):
         raise ValueError(f"soft stance needs a learned detector's probabilities, not {detector!r}")
-    threshold = learned_threshold if is_learned(detector) else None
-    dets = [detect_stance(w, detector, threshold=threshold) for w in walks]
+    dets = [detect_stance(w, detector, learned_threshold=learned_threshold) for w in walks]
     masks = [d.stance for d in dets]
     return masks, [d.p_stance.astype(np.float64) for d in dets] if soft else masks
 
@@ -135,6 +150,9 @@ def run_smoother(
 ) -> list[dict]:
     """Smooth the walks in batches of similar length; per walk its error, iterations, status.
 
+    A batch the smoother refuses (:class:`~pdr.errors.PdrError`) is smoothed walk by walk, and
+    a walk refused alone gets status ``error`` (message in ``reason``, no error, no iterations).
+
     Args:
         walks: the walks (one geometry).
         stances: ``(T,)`` bool per walk, or with ``soft`` stance probabilities.
@@ -145,21 +163,33 @@ def run_smoother(
 
     Returns:
         One dict per walk, in the order given: ``smoother_m``, ``iterations``, ``status``,
-        ``smoother_s`` (wall time of its batch).
+        ``reason``, ``smoother_s`` (wall time of its batch).
     """
     order = sorted(range(len(walks)), key=lambda i: walks[i].n_samples)
     out: list[dict] = [{} for _ in walks]
     for start in range(0, len(order), batch_size):
         idx = order[start : start + batch_size]
         t0 = time.perf_counter()
-        res = smooth([walks[i] for i in idx], [stances[i] for i in idx], config, soft=soft)
+        try:
+            res = smooth([walks[i] for i in idx], [stances[i] for i in idx], config, soft=soft)
+        except PdrError as e:
+            if len(idx) > 1:
+                for i in idx:
+                    (out[i],) = run_smoother([walks[i]], [stances[i]], config, metric, 1, soft)
+                continue
+            (i,) = idx
+            out[i] = {"smoother_m": None, "iterations": None, "status": "error",
+                      "reason": f"{type(e).__name__}: {e}",
+                      "smoother_s": time.perf_counter() - t0}  # fmt: skip
+            continue
         wall = time.perf_counter() - t0
         for i, r in zip(idx, res, strict=True):
             traj = r.trajectory
             out[i] = {
                 "smoother_m": _metric(walks[i], traj.p_l, metric, traj),
                 "iterations": r.iterations,
-                "status": str(r.status.name if hasattr(r.status, "name") else r.status),
+                "status": r.status.name,
+                "reason": r.reason,
                 "smoother_s": wall,
             }
     return out
@@ -167,19 +197,33 @@ def run_smoother(
 
 def run_ekf(
     walks: Sequence[Walk], stances: Sequence[np.ndarray], metric: str, soft: bool = False
-) -> list[float]:
-    """The EKF's error on every walk (:func:`pdr.ekf.ekf_trajectory`, default settings).
+) -> list[float | None]:
+    """The EKF's error on every walk (:func:`pdr.ekf.run_ekf`, default settings; None: diverged).
 
+    The walks (one geometry) are filtered at once, batched by gravity (one value per call).
     With ``soft`` the stances are weights in [0, 1].
     """
-    out = []
-    for w, s in zip(walks, stances, strict=True):
-        traj = ekf_trajectory(w, s, soft=soft)
-        out.append(_metric(w, traj.p_l, metric, traj))
+    out: list[float | None] = [None] * len(walks)
+    gravities = [w.gravity() for w in walks]
+    for g in sorted(set(gravities)):
+        idx = [i for i, gi in enumerate(gravities) if gi == g]
+        batch = to_batch([walks[i] for i in idx])
+        weights = np.zeros(tuple(batch.t.shape), dtype=np.float64 if soft else bool)
+        for b, i in enumerate(idx):
+            weights[b, : walks[i].n_samples] = stances[i]
+        res = ekf_batch(batch, torch.from_numpy(weights), gravity=g, soft=soft)
+        for b, i in enumerate(idx):
+            w, n = walks[i], walks[i].n_samples
+            traj = Trajectory(
+                t=w.t, p_l=res.p_l[b, :n].numpy(), q_lb=res.q_lb[b, :n].numpy(),
+                v_l=res.v_l[b, :n].numpy(),
+            )  # fmt: skip
+            out[i] = _metric(w, traj.p_l, metric, traj)
     return out
 
 
-def _median(values: Sequence[float | None]) -> float | None:
+def median(values: Sequence[float | None]) -> float | None:
+    """Median of the values that are not None (None if there are none)."""
     v = [x for x in values if x is not None]
     return float(np.median(v)) if v else None
 
@@ -203,7 +247,7 @@ def evaluate_dataset(
         config: smoother settings; None = defaults.
         detector: stance detector; None = the walks' labels (pyshoe), ``learned`` for koroglu.
         batch_size: walks per smoother call.
-        root: ``shared/data``; None = beside the repository.
+        root: the datasets' folder; None = :func:`pdr.resources.shared_data_root`.
         names: walk directory names, overriding ``walks``.
         rate_hz: resample every walk to this rate first (:func:`pdr.data.resample.resample`,
             anti-aliased): how the estimators fare on a slower or faster sensor.
@@ -233,14 +277,14 @@ def evaluate_dataset(
         if strides is not None:
             found, total = stride_recall(w.t, s, strides)
             rows[-1].update(strides_found=found, strides_total=total)
-    median = {k: _median([r[k] for r in rows]) for k in ("smoother_m", "ekf_m", "source_m")}
+    medians = {k: median([r[k] for r in rows]) for k in ("smoother_m", "ekf_m", "source_m")}
     return {"schema": "pdr-datasets/1", "dataset": dataset, "walks": walks, "detector": detector,
-            "rate_hz": rate_hz, "soft": soft, "rows": rows, "median": median}  # fmt: skip
+            "rate_hz": rate_hz, "soft": soft, "rows": rows, "median": medians}  # fmt: skip
 
 
 def stride_times(dataset: str, name: str, root: Path | None = None) -> np.ndarray | None:
     """``(S,)`` s, the stride times in a walk's ``strides.csv`` (column ``t``), or None."""
-    path = (root or data_root()) / _DIRS[dataset] / name / "strides.csv"
+    path = dataset_dir(dataset, root) / name / "strides.csv"
     return pd.read_csv(path)["t"].to_numpy(dtype=float) if path.is_file() else None
 
 
@@ -263,7 +307,8 @@ def format_table(result: dict) -> str:
         lines.append(
             f"| {r['walk']} | {r['duration_s']:.1f} | {r['stance_frac']:.2f} | "
             f"{_fmt(r['smoother_m'])} | {_fmt(r['ekf_m'])} | {_fmt(r['source_m'])} | "
-            f"{r['iterations']} | {_strides(r.get('strides_found'), r.get('strides_total'))} |"
+            f"{'-' if r['iterations'] is None else r['iterations']} | "
+            f"{_strides(r.get('strides_found'), r.get('strides_total'))} |"
         )
     m = result["median"]
     counted = [r for r in result["rows"] if "strides_total" in r]

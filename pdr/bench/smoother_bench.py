@@ -90,15 +90,16 @@ import scipy.sparse
 import scipy.sparse.linalg
 import torch
 
+from pdr.bench import peak_rss_since, reset_peak_rss
 from pdr.bench.blocktri_bench import (
     Record,
-    _rss_mib,
     format_record,
     run_all,
     solve_device,
     to_csc,
 )
 from pdr.data.atomic import write_text_atomic
+from pdr.detect.registry import stance_mask
 from pdr.errors import PdrError
 
 SECTIONS = ("solve", "smoother", "baselines", "scaling", "batch", "profile", "faults")
@@ -164,7 +165,7 @@ def setup(walks, config):
     batch = to_batch(walks, stance=stances, dtype=torch.float64)
     gravity = torch.tensor([w.gravity(config.gravity) for w in walks], dtype=torch.float64)
     stance = batch.stance.to(batch.t) * batch.mask
-    x0 = initial_state(batch, stance > 0.5, gravity)
+    x0 = initial_state(batch, stance_mask(stance), gravity)
     q_ref = align_gauge(x0).q_lb[:, 0]
     problem = build_problem(batch, stance, gravity, q_ref, config)
     return batch, stance, gravity, x0, problem
@@ -218,17 +219,6 @@ def _child(fn: Callable, args: tuple, threads: int, queue) -> None:
         queue.put(f"{type(e).__name__}: {e}")
 
 
-def _reset_peak() -> float:
-    """Reset the peak resident size to the current one; returns the current one (MiB)."""
-    with open("/proc/self/clear_refs", "w") as f:
-        f.write("5")
-    return _rss_mib("VmRSS")
-
-
-def _peak_since(base: float) -> float:
-    return _rss_mib("VmHWM") - base
-
-
 # ---- the smoother on the acceptance walk ----------------------------------------------------
 
 
@@ -247,7 +237,7 @@ def case_smoother(plan: Plan) -> Record:
     t = _clock()
     batch, stance, gravity, x0, _ = setup([walk], cfg)
     ekf_s = _since(t)[0]
-    base = _reset_peak()
+    base = reset_peak_rss()
     wall, cpu, outs = [], [], []
     for _ in range(plan.smoother_repeats):
         t = _clock()
@@ -256,7 +246,7 @@ def case_smoother(plan: Plan) -> Record:
         wall.append(w)
         cpu.append(c)
         outs.append(out)
-    peak = _peak_since(base)
+    peak = peak_rss_since(base)
     out = outs[wall.index(statistics.median(wall))] if len(wall) % 2 else outs[0]
     n_nodes = walk.n_samples
     rec = Record("smoother", "lm", x0.dim, n_nodes, 1, "float64")
@@ -339,9 +329,9 @@ def case_sparse_gn(plan: Plan) -> list[Record]:
     walk = acceptance_walk(plan.acceptance_laps, plan.gn_cut_s)
     cfg = default_config()
     _, _, _, x0, problem = setup([walk], cfg)
-    base = _reset_peak()
+    base = reset_peak_rss()
     res = sparse_gn_steps(problem, x0, plan.gn_iterations, plan.gn_repeats)
-    peak = _peak_since(base)
+    peak = peak_rss_since(base)
     n_nodes = walk.n_samples
     ours = _fill(Record("sparse_gn", "blocktri", x0.dim, n_nodes, 1, "float64"),
                  *res["blocktri"], n_nodes)  # fmt: skip
@@ -442,14 +432,14 @@ def case_least_squares(plan: Plan) -> list[Record]:
     walk = acceptance_walk(plan.acceptance_laps, plan.ls_cut_s)
     cfg = default_config()
     batch, stance, gravity, x0, problem = setup([walk], cfg)
-    base = _reset_peak()
+    base = reset_peak_rss()
     t = _clock()
     out = smooth_batch(batch, stance, cfg, gravity=gravity, initial=x0)
     lm_wc = _since(t)
     t = _clock()
     res = run_least_squares(problem, x0)
     ls_wc = _since(t)
-    peak = _peak_since(base)
+    peak = peak_rss_since(base)
     n_nodes = walk.n_samples
     lm = _fill(Record("least_squares", "lm", x0.dim, n_nodes, 1, "float64"),
                [lm_wc[0]], [lm_wc[1]], n_nodes)  # fmt: skip
@@ -483,11 +473,11 @@ def case_scaling(duration: float, iterations: int) -> Record:
     walk = simulate_preset("random", duration=duration, seed=2)
     cfg = default_config(iterations)
     batch, stance, gravity, x0, _ = setup([walk], cfg)
-    base = _reset_peak()
+    base = reset_peak_rss()
     t = _clock()
     out = smooth_batch(batch, stance, cfg, gravity=gravity, initial=x0)
     wall, cpu = _since(t)
-    peak = _peak_since(base)
+    peak = peak_rss_since(base)
     tm = out.timings
     it = max(out.iterations[0], 1)
     frac = (tm["total"] - tm["uncertainty"]) / tm["total"] / it
@@ -509,14 +499,14 @@ def case_batch(size: int, duration: float, batched: bool) -> Record:
 
     walks = [simulate_preset("random", duration=duration, seed=i) for i in range(size)]
     cfg = default_config()
-    base = _reset_peak()
+    base = reset_peak_rss()
     t = _clock()
     if batched:
         results = smooth(walks, config=cfg)
     else:
         results = [r for w in walks for r in smooth([w], config=cfg)]
     wall, cpu = _since(t)
-    peak = _peak_since(base)
+    peak = peak_rss_since(base)
     n_nodes = max(w.n_samples for w in walks)
     rec = Record("batch", "batched" if batched else "one_by_one", 18 + 6 * walks[0].n_sensors,
                  n_nodes, size, "float64")  # fmt: skip
@@ -549,7 +539,7 @@ def profile_iteration(plan: Plan, rows: int = 25) -> str:
     cfg = default_config()
     _, _, _, x0, problem = setup([walk], cfg)
     lin = problem.linearize(x0)  # the linear factors' Jacobians are cached after the first call
-    method = choose_method(cfg.solver.linear_solver, 1, lin.grad.shape[-1], lin.grad.device)
+    method = choose_method(cfg.solver.linear_solver, lin.grad.device)
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         lin = problem.linearize(x0, reuse=lin)  # as the solver does
         blocktri_cholesky(lin.diag, lin.sub, method, overwrite=True).solve(-lin.grad)

@@ -3,16 +3,17 @@
 simulate (10 laps of a 3.5 m × 1.5 m rectangle, MIMU22BT array, large linearly trending biases)
 → detect (the shipped learned detector) → smooth (MAP smoother with bias states) and the EKF
 baseline → evaluate → plots. Each stage is the ``pdr`` subcommand it prints, so every step can be
-rerun or changed by hand.
+rerun or changed by hand; after the simulation they are ``pdr run``'s stages
+(:func:`pdr.cli.cmd_run.run_stages`), with the EKF added.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import shlex
 from pathlib import Path
 
+from pdr.cli.cmd_run import run_stages, step
 from pdr.data.atomic import check_output_dir
 from pdr.errors import PdrError
 
@@ -40,21 +41,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-iter", type=int, metavar="N", help="most smoother iterations")
 
 
-def _step(argv: list[str]) -> int:
-    """Run one ``pdr`` subcommand, printing it first; a failing stage stops the demo.
-
-    Returns:
-        The stage's exit status: 0, or 3 (results written, a walk did not converge).
-    """
-    from pdr.cli.main import main
-
-    print(f"\n$ pdr {shlex.join(argv)}", flush=True)
-    status = main(argv)
-    if status not in (0, 3):
-        raise PdrError(f"demo stage `pdr {argv[0]}` failed with status {status}")
-    return status
-
-
 def _fmt(value, scale: float) -> str:
     if value is None:
         return "–"
@@ -71,17 +57,10 @@ def run(args: argparse.Namespace) -> int:
     check_output_dir(out)
     walk, stance = str(out / "walk"), str(out / "stance.csv")
     smoothed, ekf = str(out / "smoother"), str(out / "ekf")
-    _step(["simulate", "--preset", "rectangle", "--laps", str(args.laps), "--seed",
-           str(args.seed), "--out", walk])  # fmt: skip
-    _step(["detect", walk, "--detector", args.detector, "--out", stance])
-    smooth = ["smooth", walk, "--stance", stance, "--out", smoothed]
-    if args.max_iter is not None:
-        smooth += ["--max-iter", str(args.max_iter)]
-    status = _step(smooth)
-    _step(["smooth", walk, "--stance", stance, "--method", "ekf", "--out", ekf])
-    for d in (smoothed, ekf):
-        _step(["evaluate", walk, d])
-    _step(["plot", walk, smoothed])
+    step(["simulate", "--preset", "rectangle", "--laps", str(args.laps), "--seed",
+          str(args.seed), "--out", walk])  # fmt: skip
+    status = run_stages(walk, smoothed, stance, detector=args.detector, max_iter=args.max_iter,
+                        ekf=ekf)  # fmt: skip
     metrics = {d: json.loads((Path(d) / "metrics.json").read_text()) for d in (smoothed, ekf)}
     print(f"\n{'':38s} {'smoother':>34s} {'EKF baseline':>34s}")
     for key, label, scale, unit in _SUMMARY:

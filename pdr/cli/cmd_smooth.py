@@ -21,18 +21,9 @@ from pdr.data.atomic import MANIFEST, check_output_dir, refuse_overwriting
 from pdr.data.io import walk_files
 from pdr.detect.registry import DETECTORS
 from pdr.errors import PdrError
+from pdr.pipeline import smooth_walk
 from pdr.resources import config_path
-from pdr.scaleout import (
-    FINISHED,
-    SUMMARY_FILE,
-    clean_leftovers,
-    is_walk_dir,
-    smooth_many,
-    walk_stance,
-    write_outputs,
-    write_result_unit,
-)
-from pdr.smooth.api import smooth
+from pdr.scaleout import FINISHED, SUMMARY_FILE, clean_leftovers, is_walk_dir, smooth_many
 from pdr.smooth.config import SmootherConfig
 from pdr.smooth.solver import IterationInfo
 
@@ -154,21 +145,11 @@ def run(args: argparse.Namespace) -> int:
     refuse_overwriting(outputs, _inputs(args))
     clean_leftovers([out])
     walk = read_walk(walk_path)
-    stance = walk_stance(walk, args.stance, args.soft, cfg.stance.learned_threshold,
-                         cfg.stance.learned_soft)  # fmt: skip
-    if args.method == "ekf":
-        from pdr.ekf import ekf_trajectory
-
-        weights = stance.weights if stance.soft else stance.weights > 0.5
-        traj = ekf_trajectory(walk, weights, gravity=walk.gravity(cfg.gravity), soft=stance.soft)
-        report = {"walk": str(walk_path), "method": "ekf", "stance": stance.described,
-                  "stance_fraction": stance.fraction, "status": "filtered"}  # fmt: skip
-        write_result_unit(out, traj, report)
+    res, _ = smooth_walk(walk, walk_path, out, stance=args.stance, soft=args.soft, config=cfg,
+                         method=args.method, device=args.device, callback=_progress)  # fmt: skip
+    if res is None:  # the EKF
         status = 0
     else:
-        (res,) = smooth([walk], [stance.weights], cfg, soft=stance.soft, device=args.device,
-                        callback=_progress)  # fmt: skip
-        write_outputs(out, walk_path, res, stance, stance.soft, cfg)
         for name, c in res.robust.items():
             if c["overruled"]:
                 print(f"pdr smooth: the robust loss overruled {c['overruled']} of {c['rows']} "

@@ -18,12 +18,15 @@ from pdr.detect.classical import (
 from pdr.detect.postprocess import chain, close_gaps, min_stance, runs
 from pdr.detect.registry import (
     DETECTORS,
+    STANCE_CUT,
     StanceResult,
     classical_config,
     detect_stance,
+    stance_mask,
     tune_threshold,
 )
 from pdr.detect.scores import (
+    PYSHOE_INNER_VALIDATION,
     PYSHOE_TRAIN,
     PYSHOE_VALIDATION,
     PYSHOE_WALKS,
@@ -39,9 +42,11 @@ __all__ = [
     "DEFAULTS",
     "DETECTORS",
     "PYSHOE",
+    "PYSHOE_INNER_VALIDATION",
     "PYSHOE_TRAIN",
     "PYSHOE_VALIDATION",
     "PYSHOE_WALKS",
+    "STANCE_CUT",
     "ClassicalConfig",
     "StanceResult",
     "StanceScores",
@@ -61,5 +66,6 @@ __all__ = [
     "runs",
     "score_stance",
     "shoe",
+    "stance_mask",
     "tune_threshold",
 ]

@@ -4,7 +4,10 @@ Detector names: ``"shoe"``, ``"ared"``, ``"amvd"``, ``"mbgtd"`` (classical, nump
 :mod:`pdr.detect.classical`), ``"learned"`` (the shipped ONNX model
 ``models/stance_detector.onnx``) or the path of any ``.onnx`` stance model. Classical detectors
 declare stance where their statistic is below the threshold, learned ones where the stance
-probability reaches it.
+probability reaches it. A learned detector's threshold is its model
+card's unless the caller gives one (``threshold``, or ``learned_threshold``: the smoother
+config's ``stance.learned_threshold``, which classical detectors ignore). Where the estimators
+need a mask from stance weights (a 0/1 mask or probabilities), it is :func:`stance_mask`.
 """
 
 from __future__ import annotations
@@ -36,6 +39,17 @@ if TYPE_CHECKING:
 
 DETECTORS: tuple[str, ...] = (*CLASSICAL_DETECTORS, "learned")
 LEARNED_MODEL = "stance_detector.onnx"
+#: A stance weight above this is stance where a mask is needed (the estimators' start, their
+#: 0/1 input, the trajectory's ``stance`` column).
+STANCE_CUT = 0.5
+
+
+def stance_mask(weights):
+    """Stance mask (bool) of stance weights (a 0/1 mask or probabilities; array or tensor).
+
+    A sample is stance where its weight exceeds :data:`STANCE_CUT`.
+    """
+    return weights > STANCE_CUT
 
 
 @dataclass(frozen=True)
@@ -117,6 +131,7 @@ def detect_stance(
     detector: str,
     *,
     threshold: float | None = None,
+    learned_threshold: float | None = None,
     window: int | None = None,
     window_mode: WindowMode = "sliding",
     config: ClassicalConfig | None = None,
@@ -129,6 +144,9 @@ def detect_stance(
         detector: ``"shoe"``, ``"ared"``, ``"amvd"``, ``"mbgtd"``, ``"learned"`` or a path
             ending in ``.onnx``.
         threshold: γ, overriding the detector's default (config, or the ONNX model's own).
+        learned_threshold: the threshold of a learned detector where ``threshold`` is None
+            (the smoother config's ``stance.learned_threshold``; None: the model card's);
+            classical detectors ignore it.
         window: W in samples, overriding the config's ``window_s`` (classical detectors).
         window_mode: which default config a classical detector takes when ``config`` is None:
             ``"sliding"`` (pdr) or ``"pyshoe"`` (pyshoe's published detectors).
@@ -155,7 +173,8 @@ def detect_stance(
 
         model = OnnxStanceDetector(onnx)
         p = learned_proba(model, walk)
-        thr = float(model.threshold if threshold is None else threshold)
+        given = learned_threshold if threshold is None else threshold
+        thr = float(model.threshold if given is None else given)
         stance, statistic = p >= thr, None
     else:
         cfg = config if config is not None else classical_config(detector, window_mode)

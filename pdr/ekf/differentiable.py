@@ -20,6 +20,7 @@ from torch import Tensor
 from torch.utils.checkpoint import checkpoint
 
 from pdr.data.walk import WalkBatch
+from pdr.detect.registry import stance_mask
 from pdr.ekf.filter import (
     _SMALL_ANGLE2,
     EkfConfig,
@@ -186,7 +187,7 @@ def soft_ekf_positions(
     n_b, n_t = t.shape
     if tuple(weight.shape) != (n_b, n_t):
         raise ValueError(f"weight has shape {tuple(weight.shape)}, the batch {(n_b, n_t)}")
-    st = (weight.detach().cpu().numpy() > 0.5) if initial_stance is None else initial_stance
+    st = stance_mask(weight.detach().cpu().numpy()) if initial_stance is None else initial_stance
     rot0 = _initial_attitude(f_m, t, st, batch.lengths.cpu().numpy(), cfg.init_window)
     opts = {"dtype": weight.dtype, "device": weight.device}
     return soft_ekf(

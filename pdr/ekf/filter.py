@@ -36,6 +36,7 @@ import torch
 
 from pdr.data.trajectory import Trajectory
 from pdr.data.walk import Walk, WalkBatch, to_batch
+from pdr.detect.registry import stance_mask
 from pdr.geometry import matrix_to_quat, quat_mul, quat_to_matrix, skew, so3_exp
 
 # Squared rotation angles (rad²) below which Exp uses its Taylor series (first dropped term
@@ -397,9 +398,9 @@ def run_ekf(
     if soft and np.issubdtype(st.dtype, np.floating):
         weight = np.where(real, np.clip(np.nan_to_num(st.astype(np.float64)), 0.0, 1.0), 0.0)
     else:
-        weight = ((st > 0.5 if np.issubdtype(st.dtype, np.floating) else st.astype(bool))
+        weight = ((stance_mask(st) if np.issubdtype(st.dtype, np.floating) else st.astype(bool))
                   & real).astype(np.float64)  # fmt: skip
-    zv = weight > 0.5
+    zv = stance_mask(weight)
     dts = np.diff(t, axis=1)[..., None]  # (B, T-1, 1), 0 on padding
     g_l = np.array([0.0, 0.0, -gravity])
 
@@ -493,7 +494,7 @@ def ekf_trajectory(
     weight = np.asarray(stance, dtype=np.float64 if soft else bool)
     if weight.shape != (walk.n_samples,):
         raise ValueError(f"stance has shape {weight.shape}, the walk has {walk.n_samples} samples")
-    stance = weight > 0.5 if soft else weight
+    stance = stance_mask(weight) if soft else weight
     g = walk.gravity() if gravity is None else gravity
     res = run_ekf(to_batch([walk]), torch.from_numpy(weight)[None], g, config, soft=soft)
     r_sb = walk.array.r_sb

@@ -5,9 +5,10 @@ problem over every sample's body state and every sensor's biases, solved by Leve
 on the block-tridiagonal normal equations (Jacobians by ``torch.func``), batched over walks.
 
 Layout: :mod:`~pdr.smooth.state` (state, tangent layout, ⊕), :mod:`~pdr.smooth.factors`
-(residuals), :mod:`~pdr.smooth.problem` (Jacobians, assembly), :mod:`~pdr.smooth.blocktri`
-(linear algebra), :mod:`~pdr.smooth.solver` (LM), :mod:`~pdr.smooth.uncertainty` (marginals),
-:mod:`~pdr.smooth.api` (walks in, trajectories out).
+(residuals), :mod:`~pdr.smooth.problem` (Jacobians, assembly, :func:`check_jacobians` for a
+new factor), :mod:`~pdr.smooth.blocktri` (linear algebra), :mod:`~pdr.smooth.solver` (LM),
+:mod:`~pdr.smooth.uncertainty` (marginals), :mod:`~pdr.smooth.api` (walks in, trajectories
+out), :mod:`~pdr.smooth.device` (device helpers).
 """
 
 from pdr.smooth.api import (
@@ -18,16 +19,19 @@ from pdr.smooth.api import (
     smooth_batch,
 )
 from pdr.smooth.config import SmootherConfig
+from pdr.smooth.problem import JacobianCheck, check_jacobians
 from pdr.smooth.solver import IterationInfo, Status
 from pdr.smooth.state import SmootherState
 
 __all__ = [
     "IterationInfo",
+    "JacobianCheck",
     "SmoothResult",
     "SmootherConfig",
     "SmootherOutput",
     "SmootherState",
     "Status",
+    "check_jacobians",
     "initial_state",
     "smooth",
     "smooth_batch",

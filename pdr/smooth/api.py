@@ -27,6 +27,7 @@ from pdr.data.trajectory import Trajectory
 from pdr.data.validate import WalkFormatWarning
 from pdr.data.walk import Walk, WalkBatch, to_batch
 from pdr.detect.postprocess import run_durations, runs
+from pdr.detect.registry import stance_mask
 from pdr.ekf import run_ekf
 from pdr.errors import PdrError
 from pdr.geometry.quaternion import quat_mul, quat_rotate, quat_yaw, so3_exp
@@ -184,7 +185,7 @@ def smooth_batch(
 
     The batch's times and ``stance`` are used as given: ``config.time_stamps`` acts in
     :func:`smooth`, ``config.stance.learned_threshold`` where a detector's mask is made
-    (:func:`pdr.scaleout.walk_stance`).
+    (:func:`pdr.pipeline.walk_stance`).
 
     Args:
         batch: the walks, padded.
@@ -226,7 +227,7 @@ def _smooth_batch(
     if gravity is None:
         gravity = torch.full((b,), cfg.gravity, dtype=batch.t.dtype, device=batch.t.device)
     stance = stance.to(batch.t) * batch.mask
-    x0 = initial if initial is not None else initial_state(batch, stance > 0.5, gravity)
+    x0 = initial if initial is not None else initial_state(batch, stance_mask(stance), gravity)
     q_ref = align_gauge(x0).q_lb[:, 0]
     problem = build_problem(batch, stance, gravity, q_ref, cfg)
     res = levenberg_marquardt(problem, x0, cfg.solver, callback)
@@ -286,7 +287,7 @@ def _walk_result(out: SmootherOutput, i: int, walk: Walk, stance: np.ndarray) ->
     b_a[:, dropped] = np.nan
     traj = Trajectory(
         t=walk.t.copy(), p_l=np_(s.p_l), q_lb=np_(s.q_lb), v_l=np_(s.v_l), b_g=b_g, b_a=b_a,
-        stance=np.asarray(stance) > 0.5, std=std,
+        stance=stance_mask(np.asarray(stance)), std=std,
     )  # fmt: skip
     determined: dict = {"covariance_ok": bool(out.std.ok[i]), "ratio": {}, "weakly_determined": []}
     for name, col in (("b_g", "bg"), ("b_a", "ba")):
@@ -385,13 +386,13 @@ def smooth(
         s = np.asarray(s, dtype=np.float64)
         if len(s) != w.n_samples:
             raise PdrError(f"{w.name}: stance has {len(s)} samples, the walk has {w.n_samples}")
-        s = np.clip(s, 0.0, 1.0) if soft else (s > 0.5).astype(np.float64)
-        if not (s > 0.5).any():
+        s = np.clip(s, 0.0, 1.0) if soft else stance_mask(s).astype(np.float64)
+        if not stance_mask(s).any():
             raise PdrError(
                 f"{w.name}: no stance phase at all; the smoother needs zero-velocity samples "
                 "(check the detector or its threshold)"
             )
-        if (n := stance_phases(w.t, s > 0.5)) < MIN_STANCE_PHASES:
+        if (n := stance_phases(w.t, stance_mask(s))) < MIN_STANCE_PHASES:
             raise PdrError(
                 f"{w.name}: {n} stance phase(s) of at least {MIN_STANCE_S * 1e3:g} ms; the "
                 f"smoother needs {MIN_STANCE_PHASES} or more to constrain the drift between "
@@ -404,7 +405,7 @@ def smooth(
         timed = walks
     batch = to_batch(timed, stance=weights, dtype=dtype, device=device)
     gravity = torch.tensor([w.gravity(cfg.gravity) for w in walks], dtype=dtype, device=device)
-    gaps = [unobserved_gaps(w.t, s > 0.5) for w, s in zip(walks, weights, strict=True)]
+    gaps = [unobserved_gaps(w.t, stance_mask(s)) for w, s in zip(walks, weights, strict=True)]
     for w, g in zip(walks, gaps, strict=True):
         _warn_gaps(w.name, g)
     out = smooth_batch(batch, batch.stance, cfg, gravity=gravity, callback=callback)

@@ -7,16 +7,20 @@ nodes, so ``H`` (``N`` nodes of ``n`` tangent dimensions each) is given by its b
 * ``sub: (B, N-1, n, n)``, ``sub[b, k] = H[k+1, k]``, so ``H[k, k+1] = sub[b, k]ᵀ``;
 * ``rhs: (B, N, n)``.
 
-No dense ``(N n) × (N n)`` matrix is formed. The default method is block cyclic reduction
-(odd-even elimination, [Heller 1976; Golub & Van Loan, Matrix Computations, §4.5.4]): the odd
-nodes of a level are mutually uncoupled, so they are eliminated all at once by a batched Cholesky
-of their diagonal blocks, and the Schur complement onto the even nodes is again block-tridiagonal
-with half the nodes. After ``⌈log₂ N⌉`` levels one block remains. This is a block Cholesky
-factorization of ``H`` in a nested-dissection order: every step is one batched torch operation
-over all blocks of a level (no Python loop over nodes), and ``H`` is positive definite if and
-only if every level's Cholesky succeeds (Sylvester's law of inertia), which gives the per-walk
-failure flag. The work is about twice that of the sequential block Thomas recursion, the
-sequential depth ``O(log N)`` instead of ``O(N)``.
+No dense ``(N n) × (N n)`` matrix is formed. Two methods factor it; the smoother picks one with
+:func:`choose_method` (``linear_solver: auto``: ``"seq"`` on the CPU, ``"cr"`` on any other
+device), the functions of this module default to ``"cr"``.
+
+``"cr"`` is block cyclic reduction (odd-even elimination, [Heller 1976; Golub & Van Loan,
+Matrix Computations, §4.5.4]): the odd nodes of a level are mutually uncoupled, so they are
+eliminated all at once by a batched Cholesky of their diagonal blocks, and the Schur complement
+onto the even nodes is again block-tridiagonal with half the nodes. After ``⌈log₂ N⌉`` levels
+one block remains. This is a block Cholesky factorization of ``H`` in a nested-dissection order:
+every step is one batched torch operation over all blocks of a level (no Python loop over
+nodes), and ``H`` is positive definite if and only if every level's Cholesky succeeds
+(Sylvester's law of inertia), which gives the per-walk failure flag. The work is about twice
+that of the sequential block Thomas recursion, the sequential depth ``O(log N)`` instead of
+``O(N)``.
 
 Per level, odd node ``i`` with even neighbours ``i-1`` and ``i+1``: ``Rᵢᵀ Rᵢ = H[i, i]`` (``Rᵢ``
 upper triangular), ``Pᵢ = H[i-1, i] Rᵢ⁻¹`` and ``Qᵢ = H[i+1, i] Rᵢ⁻¹``; the reduced system is
@@ -30,9 +34,10 @@ order): ``R_0ᵀ R_0 = H[0, 0]``, ``E_k = H[k+1, k] R_k⁻¹``,
 It has half the work of cyclic reduction but a Python loop over the ``N`` nodes, each step
 batched over the walks only. Measured on a 2-core CPU, one thread, n = 42, N = 2,000 (factor
 and solve, µs per node): B = 1: cr 76, seq 99; B = 4: cr 85, seq 63; B = 32: cr 91, seq 53;
-n = 210: seq 1,430, cr 3,270 at B = 1. So on CPU "seq" is the faster one from about 4 walks
-per batch or for large n; "cr" is the choice for GPUs (``O(log N)`` depth). Inside the smoother
-"seq" also wins for one walk at n = 42 (see :func:`choose_method`), and it can factor in place.
+n = 210: seq 1,430, cr 3,270 at B = 1. So on random systems "seq" is the faster one on CPU from
+about 4 walks per batch or for large n, "cr" for one walk at n = 42; inside the smoother "seq"
+wins for one walk too, and it can factor in place (:func:`choose_method`), so the CPU always gets
+"seq". "cr" is the choice for GPUs (``O(log N)`` sequential depth).
 
 Padded nodes (``H[k, k] = I``, no coupling, ``g_k = 0``) need no mask: they solve to zero.
 """
@@ -437,14 +442,15 @@ Method = Literal["cr", "seq"]
 MethodChoice = Literal["auto", "cr", "seq"]
 
 
-def choose_method(choice: MethodChoice, batch: int, n: int, device: torch.device) -> Method:
-    """The factorization for ``choice`` (B walks of tangent dimension n on ``device``).
+def choose_method(choice: MethodChoice, device: torch.device) -> Method:
+    """The factorization for ``choice`` on ``device``: ``"cr"`` or ``"seq"`` as given.
 
-    ``"auto"`` is ``"cr"`` on GPUs (``O(log N)`` depth) and ``"seq"`` on CPU: besides the
-    measurements of the module docstring, inside the smoother (one walk, n = 42, factor and
-    solve, one thread) seq took 197 ms against cr's 212 ms at N = 2,528 and 1.68 s against
-    1.79 s at N = 20,654, and it can factor in place (no fresh ``2 N n²`` values to allocate
-    and page in at every iteration).
+    ``"auto"`` is ``"seq"`` on the CPU, whatever the batch size and tangent dimension, and
+    ``"cr"`` on any other device (GPUs: ``O(log N)`` depth). On the CPU, besides the
+    measurements of the module docstring (seq faster from about 4 walks per batch or for large
+    n), inside the smoother (one walk, n = 42, factor and solve, one thread) seq took 197 ms
+    against cr's 212 ms at N = 2,528 and 1.68 s against 1.79 s at N = 20,654, and it can factor
+    in place (no fresh ``2 N n²`` values to allocate and page in at every iteration).
     """
     if choice != "auto":
         return choice
@@ -460,9 +466,9 @@ def blocktri_cholesky(
         diag: ``(B, N, n, n)`` diagonal blocks ``H[k, k]``, symmetric (only the upper triangle
             is read).
         sub: ``(B, N-1, n, n)`` sub-diagonal blocks ``H[k+1, k]``.
-        method: ``"cr"`` block cyclic reduction (``O(log N)`` sequential depth; the choice for
-            GPUs and for one walk), ``"seq"`` the block Thomas recursion (half the work, ``N``
-            sequential steps; faster on CPU from about 4 walks per batch or for n ≳ 100).
+        method: ``"cr"`` block cyclic reduction (``O(log N)`` sequential depth: the choice
+            for GPUs), ``"seq"`` the block Thomas recursion (half the work, ``N`` sequential
+            steps: the choice on CPU); :func:`choose_method` picks one for the smoother.
         overwrite: allow the factorization to store its factor in ``diag`` and ``sub`` (then
             both are lost): ``"seq"`` does, saving ``2 N n²`` values; ``"cr"`` leaves them
             intact (its levels differ in size from the input).

@@ -89,7 +89,7 @@ class StanceModel:
             ``.onnx`` path), the stance probability from which a sample is stance; None: the
             model card's threshold. The smoother's best operating point can differ from the
             detector's best per-sample F1 (``real-single-imu-detected.yaml``). Applied where
-            the stance mask is made (``pdr smooth``, :func:`pdr.scaleout.walk_stance`).
+            the stance mask is made (``pdr smooth``, :func:`pdr.pipeline.walk_stance`).
         learned_soft: where the stance comes from a learned detector, weight the stance
             pseudo-measurements by its probability (as ``pdr smooth --soft``) instead of using
             its mask at ``learned_threshold``: for a model trained on the trajectory with soft

@@ -60,7 +60,8 @@ from torch.func import jacfwd
 
 from pdr.data.walk import WalkBatch
 from pdr.smooth import factors as F
-from pdr.smooth.config import Robust, SmootherConfig
+from pdr.smooth.config import Robust, SmootherConfig, SolverOptions
+from pdr.smooth.device import sync
 from pdr.smooth.state import SENSOR_VARIABLES, SmootherState, perturb, tangent_dim, tangent_index
 
 Tensor = torch.Tensor
@@ -133,11 +134,6 @@ def _robust(loss: str, scale: float, s2: Tensor) -> tuple[Tensor, Tensor]:
     if loss == "cauchy":
         return c2 * torch.log1p(s2 / c2), 1.0 / (1.0 + s2 / c2)
     return s2, torch.ones_like(s2)
-
-
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
 
 
 class Problem:
@@ -225,10 +221,24 @@ class Problem:
         return total
 
     def _jacobian(self, i: int, f: Factor, state: SmootherState) -> tuple[Tensor, Tensor]:
-        """Residual ``(M, R)`` and Jacobian ``(M, R, D)`` of factor ``i`` at ``state``."""
+        """Residual ``(M, R)`` and Jacobian ``(M, R, D)`` of factor ``i`` at ``state``.
+
+        A linear factor's Jacobian is computed once and cached.
+        """
         values = self._values(f, state)
         if i in self._jac_cache:
             return f.fn(*values, *f.data), self._jac_cache[i]
+        r, jac = self._autograd_jacobian(f, values)
+        if f.linear:
+            self._jac_cache[i] = jac
+        return r, jac
+
+    def _autograd_jacobian(self, f: Factor, values: list[Tensor]) -> tuple[Tensor, Tensor]:
+        """Residual ``(M, R)`` and ``torch.func`` Jacobian ``(M, R, D)`` of ``f`` (no cache).
+
+        ``values`` are its variables' rows (:meth:`_values`); the Jacobian is with respect to the
+        tangent perturbation of each variable.
+        """
         names = [ref.name for ref in f.variables]
 
         def perturbed(deltas, vals, data):
@@ -246,10 +256,7 @@ class Problem:
             jac, r = jac_fn(zeros, vals, data)
             rs.append(r)
             js.append(torch.cat(jac, dim=-1))
-        r, jac = torch.cat(rs), torch.cat(js)
-        if f.linear:
-            self._jac_cache[i] = jac
-        return r, jac
+        return torch.cat(rs), torch.cat(js)
 
     # ---- assembly ---------------------------------------------------------------------------
 
@@ -262,13 +269,16 @@ class Problem:
         """
         n, k = self.n, self.n_sensors
         sensors = range(k) if f.per_sensor else range(1)
-        cols = torch.tensor(
-            [
-                [ref.offset * n + tangent_index(ref.name, k, s) + j
-                 for ref in f.variables for j in range(3)]
-                for s in sensors
+
+        def columns(s: int) -> list[int]:
+            """Sensor s's Jacobian columns in the tangent vector of nodes (k, k+1)."""
+            return [
+                ref.offset * n + tangent_index(ref.name, k, s) + j
+                for ref in f.variables
+                for j in range(3)
             ]
-        )  # fmt: skip
+
+        cols = torch.tensor([columns(s) for s in sensors])
         ca, cb = (c.flatten() for c in torch.broadcast_tensors(cols[:, :, None], cols[:, None]))
         lo_a, lo_b = ca < n, cb < n
         parts = {
@@ -350,7 +360,7 @@ class Problem:
             cost = cost + 0.5 * rho.reshape(b, -1).sum(-1)
             rw = r * w
             jw = jac * w[..., None]
-            _sync(device)
+            sync(device)
             t1 = time.perf_counter()
             if not self._constant[i]:
                 self._add_jtj(i, jw, diag, sub)
@@ -362,7 +372,7 @@ class Problem:
                     pos, tgt = idx[part]
                     src = jtr if pos is None else jtr[..., pos]
                     grad[:, start : start + m].index_add_(2, tgt, src)
-            _sync(device)
+            sync(device)
             self.timings["residuals_jacobians"] += t1 - t0
             self.timings["assembly"] += time.perf_counter() - t1
         diag = diag.reshape(b, num, n, n)
@@ -423,82 +433,287 @@ def build_problem(
     g_l = torch.zeros(b, 3, dtype=dtype, device=device)
     g_l[:, 2] = -gravity
     ones3 = torch.ones(3, dtype=dtype, device=device)
-    r_sb, p_b = batch.r_sb, batch.p_b
-    dt_s = rows(per_node(dt), 0)
+    r_sb_rows = rows(per_sensor(batch.r_sb, num), 2)
+    p_b_rows = rows(per_sensor(batch.p_b, num), 1)
+    g_l_rows = rows(per_node(g_l[:, None].expand(b, num, 3)), 1)
+    dt_rows = rows(dt, 0)
+    dt_sensor_rows = rows(per_node(dt), 0)
     w_pair3 = rows(fpair[..., None] * ones3, 1)
-    w_pair_s3 = rows(per_node(fpair)[..., None] * ones3, 1)
-
-    def dyn(name, fn, density, refs, linear=True):
-        return Factor(name, functools.partial(fn, density=density), refs, (rows(dt, 0),),
-                      w_pair3, "pair", linear=linear)  # fmt: skip
-
-    v = VarRef
+    w_pair_sensor3 = rows(per_node(fpair)[..., None] * ones3, 1)
     robust_sensors = config.robust.apply_to in ("sensors", "all")
     robust_stance = config.robust.apply_to in ("stance", "all")
+    v = VarRef
+
+    def bias_walk(name: str, variable: str, density: float) -> Factor:
+        """Random walk of one sensor's bias between consecutive nodes (eqs 5, 8)."""
+        return Factor(
+            name=name,
+            fn=functools.partial(F.bias_walk, density=density),
+            variables=(v(variable), v(variable, 1)),
+            data=(dt_sensor_rows,),
+            weight=w_pair_sensor3,
+            span="pair",
+            per_sensor=True,
+            linear=True,
+        )
+
+    def dynamics(
+        name: str, fn: Callable, density: float, variables: tuple[VarRef, ...], linear=True
+    ) -> Factor:
+        """A process model between consecutive nodes (section IV-D), data: the period T."""
+        return Factor(
+            name=name,
+            fn=functools.partial(fn, density=density),
+            variables=variables,
+            data=(dt_rows,),
+            weight=w_pair3,
+            span="pair",
+            linear=linear,
+        )
+
+    def stance_update(
+        name: str,
+        fn: Callable,
+        sigma: float,
+        variables: tuple[VarRef, ...],
+        weight: Tensor,
+        span: str = "node",
+    ) -> Factor:
+        """A pseudo-measurement at stance samples (eqs 9–11), weighted by √stance."""
+        return Factor(
+            name=name,
+            fn=functools.partial(fn, sigma=sigma),
+            variables=variables,
+            data=(),
+            weight=weight,
+            span=span,
+            linear=True,
+            robust=robust_stance,
+        )
+
     factors = [
-        Factor("gyroscope", functools.partial(F.gyroscope, sigma=cfg_s.sigma_gyr),
-               (v("omega_b"), v("b_g")), (rows(gyr, 1), rows(per_sensor(r_sb, num), 2)),
-               rows(w_gyr, 1), "node", per_sensor=True, linear=True, robust=robust_sensors),
-        Factor("accelerometer", functools.partial(F.accelerometer, sigma=cfg_s.sigma_acc),
-               (v("a_l"), v("q_lb"), v("omega_b"), v("alpha_b"), v("b_a")),
-               (rows(acc, 1), rows(per_sensor(r_sb, num), 2), rows(per_sensor(p_b, num), 1),
-                rows(per_node(g_l[:, None].expand(b, num, 3)), 1)),
-               rows(w_acc, 1), "node", per_sensor=True, robust=robust_sensors),
-        Factor("gyro_bias_walk", functools.partial(F.bias_walk, density=cfg_s.density_bias_gyr),
-               (v("b_g"), v("b_g", 1)), (dt_s,), w_pair_s3, "pair", per_sensor=True,
-               linear=True),
-        Factor("acc_bias_walk", functools.partial(F.bias_walk, density=cfg_s.density_bias_acc),
-               (v("b_a"), v("b_a", 1)), (dt_s,), w_pair_s3, "pair", per_sensor=True,
-               linear=True),
-        dyn("position", F.position_dynamics, cfg_d.density_p,
-            (v("p_l"), v("v_l"), v("a_l"), v("p_l", 1))),
-        dyn("velocity", F.velocity_dynamics, cfg_d.density_v, (v("v_l"), v("a_l"), v("v_l", 1))),
-        dyn("acceleration", F.random_walk, cfg_d.density_a, (v("a_l"), v("a_l", 1))),
-        dyn("orientation", F.orientation_dynamics, cfg_d.density_q,
-            (v("q_lb"), v("omega_b"), v("alpha_b"), v("q_lb", 1)), linear=False),
-        dyn("angular_rate", F.angular_rate_dynamics, cfg_d.density_omega,
-            (v("omega_b"), v("alpha_b"), v("omega_b", 1))),
-        dyn("angular_acceleration", F.random_walk, cfg_d.density_alpha,
-            (v("alpha_b"), v("alpha_b", 1))),
-    ]  # fmt: skip
+        Factor(
+            name="gyroscope",
+            fn=functools.partial(F.gyroscope, sigma=cfg_s.sigma_gyr),
+            variables=(v("omega_b"), v("b_g")),
+            data=(rows(gyr, 1), r_sb_rows),
+            weight=rows(w_gyr, 1),
+            span="node",
+            per_sensor=True,
+            linear=True,
+            robust=robust_sensors,
+        ),
+        Factor(
+            name="accelerometer",
+            fn=functools.partial(F.accelerometer, sigma=cfg_s.sigma_acc),
+            variables=(v("a_l"), v("q_lb"), v("omega_b"), v("alpha_b"), v("b_a")),
+            data=(rows(acc, 1), r_sb_rows, p_b_rows, g_l_rows),
+            weight=rows(w_acc, 1),
+            span="node",
+            per_sensor=True,
+            robust=robust_sensors,
+        ),
+        bias_walk("gyro_bias_walk", "b_g", cfg_s.density_bias_gyr),
+        bias_walk("acc_bias_walk", "b_a", cfg_s.density_bias_acc),
+        dynamics(
+            "position",
+            F.position_dynamics,
+            cfg_d.density_p,
+            (v("p_l"), v("v_l"), v("a_l"), v("p_l", 1)),
+        ),
+        dynamics(
+            "velocity", F.velocity_dynamics, cfg_d.density_v, (v("v_l"), v("a_l"), v("v_l", 1))
+        ),
+        dynamics("acceleration", F.random_walk, cfg_d.density_a, (v("a_l"), v("a_l", 1))),
+        dynamics(
+            "orientation",
+            F.orientation_dynamics,
+            cfg_d.density_q,
+            (v("q_lb"), v("omega_b"), v("alpha_b"), v("q_lb", 1)),
+            linear=False,
+        ),
+        dynamics(
+            "angular_rate",
+            F.angular_rate_dynamics,
+            cfg_d.density_omega,
+            (v("omega_b"), v("alpha_b"), v("omega_b", 1)),
+        ),
+        dynamics(
+            "angular_acceleration",
+            F.random_walk,
+            cfg_d.density_alpha,
+            (v("alpha_b"), v("alpha_b", 1)),
+        ),
+    ]
     w_st = torch.sqrt(stance.clamp(0.0, 1.0)) * fmask
+    w_st3 = rows(w_st[..., None] * ones3, 1)
     factors.append(
-        Factor("zero_velocity", functools.partial(F.zero_velocity, sigma=cfg_z.sigma_velocity),
-               (v("v_l"),), (), rows(w_st[..., None] * ones3, 1), "node", linear=True,
-               robust=robust_stance))  # fmt: skip
+        stance_update("zero_velocity", F.zero_velocity, cfg_z.sigma_velocity, (v("v_l"),), w_st3)
+    )
     if cfg_z.angular_rate:
-        factors.append(Factor(
-            "zero_angular_rate",
-            functools.partial(F.zero_angular_rate, sigma=cfg_z.sigma_angular_rate),
-            (v("omega_b"),), (), rows(w_st[..., None] * ones3, 1), "node",
-            linear=True, robust=robust_stance))  # fmt: skip
+        factors.append(
+            stance_update(
+                "zero_angular_rate",
+                F.zero_angular_rate,
+                cfg_z.sigma_angular_rate,
+                (v("omega_b"),),
+                w_st3,
+            )
+        )
     if cfg_z.height == "zero":
-        factors.append(Factor(
-            "zero_height", functools.partial(F.zero_height, sigma=cfg_z.sigma_height),
-            (v("p_l"),), (), rows(w_st[..., None], 1), "node", linear=True,
-            robust=robust_stance))  # fmt: skip
+        w_height = rows(w_st[..., None], 1)
+        factors.append(
+            stance_update("zero_height", F.zero_height, cfg_z.sigma_height, (v("p_l"),), w_height)
+        )
     elif cfg_z.height == "equal":
-        w_eq = torch.minimum(w_st[:, :-1], w_st[:, 1:]) * fpair
-        factors.append(Factor(
-            "equal_height", functools.partial(F.equal_height, sigma=cfg_z.sigma_height),
-            (v("p_l"), v("p_l", 1)), (), rows(w_eq[..., None], 1), "pair",
-            linear=True, robust=robust_stance))  # fmt: skip
+        w_equal = rows((torch.minimum(w_st[:, :-1], w_st[:, 1:]) * fpair)[..., None], 1)
+        factors.append(
+            stance_update(
+                "equal_height",
+                F.equal_height,
+                cfg_z.sigma_height,
+                (v("p_l"), v("p_l", 1)),
+                w_equal,
+                span="pair",
+            )
+        )
     inv_att = torch.tensor(
         [1.0 / cfg_p.sigma_tilt, 1.0 / cfg_p.sigma_tilt, 1.0 / cfg_p.sigma_yaw],
         dtype=dtype,
         device=device,
     ).expand(b, 3)
-    w1 = torch.ones(b, 3, dtype=dtype, device=device)
-    w1s = torch.ones(b * k, 3, dtype=dtype, device=device)
+    w_first = torch.ones(b, 3, dtype=dtype, device=device)
+    w_first_sensor = torch.ones(b * k, 3, dtype=dtype, device=device)
+
+    def prior(name: str, fn: Callable, sigma: float, variable: str, per_sensor=False) -> Factor:
+        """A weak linear prior ``x / σ`` on the first node's ``variable``."""
+        return Factor(
+            name=name,
+            fn=functools.partial(fn, sigma=sigma),
+            variables=(v(variable),),
+            data=(),
+            weight=w_first_sensor if per_sensor else w_first,
+            span="first",
+            per_sensor=per_sensor,
+            linear=True,
+        )
+
     factors += [
-        Factor("prior_position",
-               functools.partial(F.prior_position, sigma=cfg_p.sigma_position),
-               (v("p_l"),), (), w1, "first", linear=True),
-        Factor("prior_orientation", F.prior_orientation, (v("q_lb"),),
-               (q_ref, inv_att), w1, "first"),
-        Factor("prior_gyro_bias", functools.partial(F.prior_bias, sigma=cfg_p.sigma_bias_gyr),
-               (v("b_g"),), (), w1s, "first", per_sensor=True, linear=True),
-        Factor("prior_acc_bias", functools.partial(F.prior_bias, sigma=cfg_p.sigma_bias_acc),
-               (v("b_a"),), (), w1s, "first", per_sensor=True, linear=True),
-    ]  # fmt: skip
+        prior("prior_position", F.prior_position, cfg_p.sigma_position, "p_l"),
+        Factor(
+            name="prior_orientation",
+            fn=F.prior_orientation,
+            variables=(v("q_lb"),),
+            data=(q_ref, inv_att),
+            weight=w_first,
+            span="first",
+        ),
+        prior("prior_gyro_bias", F.prior_bias, cfg_p.sigma_bias_gyr, "b_g", per_sensor=True),
+        prior("prior_acc_bias", F.prior_bias, cfg_p.sigma_bias_acc, "b_a", per_sensor=True),
+    ]
     return Problem(factors, mask, k, config.robust, config.solver.chunk_nodes)
+
+
+# ---- checking a factor's Jacobian -----------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class JacobianCheck:
+    """One factor's ``torch.func`` Jacobian against central differences (:func:`check_jacobians`).
+
+    Attributes:
+        name: the factor's name.
+        max_error: largest ``|J - J_fd|`` over every row and entry (residual per tangent unit).
+        allowed: ``rtol · max(1, max |J|)``, the largest error that passes.
+        ok: both Jacobians finite and ``max_error <= allowed``.
+    """
+
+    name: str
+    max_error: float
+    allowed: float
+    ok: bool
+
+    def __str__(self) -> str:
+        verdict = "ok" if self.ok else "FAILED"
+        error = f"max |J - J_fd| {self.max_error:.3g} (allowed {self.allowed:.3g})"
+        return f"{self.name}: {error} {verdict}"
+
+
+def check_jacobians(
+    target: Problem | Factor, state: SmootherState, *, eps: float = 1e-6, rtol: float = 1e-6
+) -> list[JacobianCheck]:
+    """Compare each factor's ``torch.func`` Jacobian with central differences taken through ⊕.
+
+    Column j of a variable X is ``(r(x ⊕ ε e_j) - r(x ⊕ -ε e_j)) / 2ε``, where ⊕ moves X alone
+    (:func:`pdr.smooth.state.perturb`: added to a vector, a right rotation vector for ``q_lb``),
+    at every row (node or pair of nodes, and sensor) at once. A new factor must pass it: its
+    residual written in torch ops that ``torch.func.jacfwd`` can trace (no ``.item()``, no
+    numpy, no in-place change of an input), its ``variables`` in ``fn``'s argument order. The
+    Jacobian is computed afresh (a linear factor's cached one is neither read nor filled); row
+    weights do not enter. ``linear=True`` claims a constant Jacobian, which one state cannot
+    show: check such a factor at two states.
+
+    Args:
+        target: a :class:`Problem` (each of its factors), or one :class:`Factor` whose data
+            rows fit ``state`` (``M = B · N' · S`` rows, see :class:`Factor`).
+        state: where to check; float64, away from the singularities of the model.
+        eps: the difference step, in tangent units (m, m/s, rad, …).
+        rtol: the allowed error relative to the largest Jacobian entry, or to 1 if that is
+            smaller.
+
+    Returns:
+        One :class:`JacobianCheck` per factor, in the problem's order.
+
+    Example, a new residual (the yaw rate, whitened by σ = 0.1 rad/s) on a state of the walk's
+    shape (e.g. :func:`pdr.smooth.api.initial_state`)::
+
+        import functools, torch
+        from pdr.smooth.problem import Factor, VarRef, check_jacobians
+
+        def yaw_rate(omega_b, sigma):
+            return omega_b[..., 2:] / sigma
+
+        b, n = state.p_l.shape[:2]
+        factor = Factor(
+            name="yaw_rate",
+            fn=functools.partial(yaw_rate, sigma=0.1),
+            variables=(VarRef("omega_b"),),
+            data=(),
+            weight=torch.ones(b * n, 1, dtype=torch.float64),
+            span="node",
+            linear=True,
+        )
+        for check in check_jacobians(factor, state):
+            assert check.ok, check
+    """
+    if isinstance(target, Factor):
+        b, num = state.p_l.shape[:2]
+        mask = torch.ones(b, num, dtype=torch.bool, device=state.p_l.device)
+        target = Problem([target], mask, state.n_sensors, Robust(), SolverOptions().chunk_nodes)
+    out = []
+    for f in target.factors:
+        values = target._values(f, state)
+        _, jac = target._autograd_jacobian(f, values)
+        fd = _central_differences(f, values, eps)
+        finite = bool(torch.isfinite(jac).all() and torch.isfinite(fd).all())
+        if jac.numel() == 0:  # no rows (a pair factor of one-node walks)
+            out.append(JacobianCheck(f.name, 0.0, 0.0, True))
+            continue
+        allowed = rtol * float(jac.abs().max().clamp(min=1.0))
+        error = float((jac - fd).abs().max())
+        out.append(JacobianCheck(f.name, error, allowed, finite and error <= allowed))
+    return out
+
+
+def _central_differences(f: Factor, values: list[Tensor], eps: float) -> Tensor:
+    """``(M, R, D)`` central differences of ``f`` at its rows ``values``, taken through ⊕."""
+    cols = []
+    for s, ref in enumerate(f.variables):
+        for j in range(3):
+            e = values[s].new_zeros(3)
+            e[j] = eps
+            plus, minus = list(values), list(values)
+            plus[s] = perturb(ref.name, values[s], e)
+            minus[s] = perturb(ref.name, values[s], -e)
+            cols.append((f.fn(*plus, *f.data) - f.fn(*minus, *f.data)) / (2 * eps))
+    return torch.stack(cols, -1)

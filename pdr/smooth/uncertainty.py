@@ -57,9 +57,8 @@ def yaw_jacobian(q_lb: Tensor) -> Tensor:
 
 def system_factor(lin: Linearization, method: MethodChoice = "auto") -> BlockTriFactor:
     """Cholesky factor of the undamped system ``lin``, formed in place (``lin`` is spent)."""
-    b, _, n = lin.grad.shape
-    return blocktri_cholesky(lin.diag, lin.sub, choose_method(method, b, n, lin.grad.device),
-                             overwrite=True)  # fmt: skip
+    chosen = choose_method(method, lin.grad.device)
+    return blocktri_cholesky(lin.diag, lin.sub, chosen, overwrite=True)
 
 
 def marginals(factor: BlockTriFactor, state: SmootherState) -> Marginals:

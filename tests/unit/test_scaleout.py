@@ -22,6 +22,7 @@ from pdr.data.walk import ArrayGeometry, Walk
 from pdr.detect.registry import detect_stance
 from pdr.errors import PdrError
 from pdr.metrics import evaluate
+from pdr.pipeline import walk_stance
 from pdr.sim import simulate_preset
 from pdr.smooth import api
 from pdr.smooth.api import SmoothResult
@@ -257,7 +258,7 @@ def test_the_config_sets_the_learned_detectors_threshold(walk_dir, walks, tmp_pa
     report = json.loads((tmp_path / "out" / "w0" / "report.json").read_text())
     assert report["stance"] == "detector learned (threshold 0.9)"
     # a classical detector keeps its own threshold (a probability is not a SHOE statistic)
-    shoe = so.walk_stance(walks[0], "shoe", False, learned_threshold=0.9)
+    shoe = walk_stance(walks[0], "shoe", False, cfg.stance)
     np.testing.assert_array_equal(shoe.weights, detect_stance(walks[0], "shoe").stance)
 
 

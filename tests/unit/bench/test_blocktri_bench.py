@@ -1,8 +1,11 @@
+import sys
+
 import numpy as np
 import pytest
 import scipy.linalg
 import torch
 
+from pdr.bench import peak_rss_since, reset_peak_rss, rss_mib
 from pdr.bench.blocktri_bench import random_problem, to_banded, to_csc
 from pdr.cli.main import main
 
@@ -39,3 +42,14 @@ def test_random_problem_is_spd_and_both_baselines_hold_the_same_matrix():
 def test_bad_options_are_user_errors(argv, message, capsys):
     assert main(["bench", *argv]) == 2
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_peak_resident_size_sees_a_new_allocation():
+    base = reset_peak_rss()
+    assert base > 0 and rss_mib("VmRSS") > 0
+    block = np.ones(64 * 2**20 // 8)  # 64 MiB, touched
+    assert peak_rss_since(base) >= 60
+    del block
+    with pytest.raises(OSError, match="no VmNothing"):
+        rss_mib("VmNothing")

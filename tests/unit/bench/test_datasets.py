@@ -5,15 +5,20 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+import pdr
 from pdr.bench import datasets
+from pdr.bench.datasets import median, run_ekf, run_smoother
 from pdr.config import load_config
 from pdr.data.resample import crop
-from pdr.metrics import armse_2d
-from pdr.resources import config_path
+from pdr.ekf import ekf_trajectory
+from pdr.metrics import armse_2d, evaluate
+from pdr.resources import config_path, shared_data_root
+from pdr.sim.presets import simulate_preset
 from pdr.smooth.config import SmootherConfig
 
 WALK = "2018-02-22-10-10-56"  # the shortest training walk (16 s)
@@ -26,6 +31,47 @@ def test_split_names():
     assert sorted(train + val) == datasets.walk_names("pyshoe", "all")
     with pytest.raises(ValueError):
         datasets.walk_names("koroglu", "train")
+
+
+@pytest.fixture(scope="module")
+def sim_walks():
+    """Two short simulated walks of different lengths (exact stance labels, dense reference)."""
+    return [
+        simulate_preset("random", speed=s, duration=d, seed=i, array="single")
+        for i, (s, d) in enumerate((("normal", 6.0), ("fast", 4.0)))
+    ]
+
+
+def test_the_data_root_honours_pdr_shared_data(tmp_path, monkeypatch):
+    monkeypatch.setenv("PDR_SHARED_DATA", str(tmp_path))
+    assert datasets.dataset_dir("pyshoe") == tmp_path / "pyshoe_vicon"
+    (tmp_path / "koroglu_gx5_raw" / "exp1").mkdir(parents=True)
+    assert datasets.walk_names("koroglu") == ["exp1"]
+    monkeypatch.delenv("PDR_SHARED_DATA")
+    beside = Path(pdr.__file__).resolve().parents[2] / "shared" / "data"
+    assert shared_data_root() == beside and datasets.dataset_dir("koroglu", tmp_path).is_dir()
+
+
+def test_batched_ekf_armse_is_the_single_walk_evaluation(sim_walks):
+    for soft in (False, True):
+        stances = [np.where(w.stance, 0.9, 0.0) if soft else w.stance for w in sim_walks]
+        batched = run_ekf(sim_walks, stances, "armse_2d_m", soft=soft)
+        single = [evaluate(w, ekf_trajectory(w, s, soft=soft))["armse_2d_m"]
+                  for w, s in zip(sim_walks, stances, strict=True)]  # fmt: skip
+        np.testing.assert_allclose(batched, single, rtol=1e-9)
+        assert all(0.0 < e < 0.5 for e in batched)
+
+
+def test_a_smoother_failure_is_reported_not_raised(sim_walks):
+    cfg = SmootherConfig()
+    cfg = replace(cfg, solver=replace(cfg.solver, max_iterations=1))
+    no_stance = np.zeros(sim_walks[1].n_samples, dtype=bool)
+    # in a batch with a good walk: the batch is retried walk by walk, only the bad one fails
+    good, bad = run_smoother(sim_walks, [sim_walks[0].stance, no_stance], cfg, "armse_2d_m")
+    assert bad["smoother_m"] is None and bad["status"] == "error" and bad["iterations"] is None
+    assert "no stance phase" in bad["reason"]
+    assert good["status"] != "error" and 0.0 < good["smoother_m"] < 0.5
+    assert median([None, 1.0, 3.0]) == 2.0 and median([None]) is None
 
 
 def test_real_config_loads():

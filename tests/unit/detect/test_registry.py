@@ -12,6 +12,7 @@ from pdr.detect.registry import (
     StanceResult,
     classical_config,
     detect_stance,
+    stance_mask,
     tune_threshold,
 )
 from pdr.errors import PdrError
@@ -165,6 +166,20 @@ def test_learned_detector():
     r2 = detect_stance(walk, str(path), threshold=0.3)
     np.testing.assert_allclose(r2.p_stance, r.p_stance)
     np.testing.assert_array_equal(r2.stance, r.p_stance >= 0.3)
+    # the smoother config's learned threshold: a learned detector takes it, an explicit
+    # threshold wins over it, a classical detector ignores it (a probability is no statistic)
+    r3 = detect_stance(walk, "learned", learned_threshold=0.3)
+    assert r3.threshold == 0.3 and np.array_equal(r3.stance, r2.stance)
+    assert detect_stance(walk, "learned", threshold=0.9, learned_threshold=0.3).threshold == 0.9
+    shoe = detect_stance(walk, "shoe", learned_threshold=0.3)
+    assert shoe.threshold == classical_config("shoe").threshold
+    np.testing.assert_array_equal(shoe.stance, detect_stance(walk, "shoe").stance)
+
+
+def test_stance_mask_cuts_weights_above_one_half():
+    w = np.array([0.0, 0.5, 0.51, 1.0])
+    np.testing.assert_array_equal(stance_mask(w), [False, False, True, True])
+    np.testing.assert_array_equal(stance_mask(w > 0.5), stance_mask(w))  # a 0/1 mask stays
 
 
 def _decimated(walk, step):

@@ -103,12 +103,10 @@ def test_sequential_factor_in_place_equals_the_copy():
 
 
 def test_auto_method_follows_the_measurements():
-    cpu, gpu = torch.device("cpu"), torch.device("cuda")
-    assert choose_method("auto", 1, 42, cpu) == "seq"
-    assert choose_method("auto", 4, 42, cpu) == "seq"
-    assert choose_method("auto", 1, 210, cpu) == "seq"
-    assert choose_method("auto", 32, 210, gpu) == "cr"
-    assert choose_method("seq", 1, 42, gpu) == "seq" and choose_method("cr", 8, 42, cpu) == "cr"
+    cpu, gpu, mps = torch.device("cpu"), torch.device("cuda"), torch.device("mps")
+    assert choose_method("auto", cpu) == "seq"
+    assert choose_method("auto", gpu) == "cr" and choose_method("auto", mps) == "cr"
+    assert choose_method("seq", gpu) == "seq" and choose_method("cr", cpu) == "cr"
 
 
 @pytest.mark.parametrize("method", METHODS)

@@ -1,15 +1,17 @@
-"""Every factor's torch.func Jacobian equals a central difference taken through ⊕."""
+"""Every factor's torch.func Jacobian equals a central difference through ⊕ (check_jacobians)."""
 
 from __future__ import annotations
+
+import functools
 
 import pytest
 import torch
 
 from pdr.data.walk import to_batch
-from pdr.geometry.quaternion import quat_mul, quat_normalize, so3_exp
+from pdr.geometry.quaternion import quat_mul, quat_normalize, so3_exp, so3_log
 from pdr.smooth.config import SmootherConfig, StanceModel
-from pdr.smooth.problem import build_problem
-from pdr.smooth.state import SmootherState, perturb
+from pdr.smooth.problem import Factor, VarRef, build_problem, check_jacobians
+from pdr.smooth.state import SmootherState
 
 DT = torch.float64
 
@@ -49,23 +51,48 @@ def test_jacobians_match_central_differences(truth, array, angle, height):
     x = _random_state(n, array.n_sensors, torch.Generator().manual_seed(3), angle)
     cfg = SmootherConfig(stance=StanceModel(height=height))
     problem = build_problem(batch, batch.stance, torch.tensor([9.81], dtype=DT), x.q_lb[:, 0], cfg)
-    h = 1e-6
-    for i, f in enumerate(problem.factors):
-        _, jac = problem._jacobian(i, f, x)
-        vals = problem._values(f, x)
-        cols = []
-        for s, ref in enumerate(f.variables):
-            for j in range(3):
-                e = torch.zeros(3, dtype=DT)
-                e[j] = h
-                plus, minus = list(vals), list(vals)
-                plus[s] = perturb(ref.name, vals[s], e)
-                minus[s] = perturb(ref.name, vals[s], -e)
-                cols.append((f.fn(*plus, *f.data) - f.fn(*minus, *f.data)) / (2 * h))
-        fd = torch.stack(cols, -1)
-        scale = jac.abs().max().clamp(min=1.0)
-        assert torch.allclose(jac, fd, rtol=0.0, atol=1e-6 * scale), f.name
-        assert torch.isfinite(jac).all(), f.name
+    checks = check_jacobians(problem, x, eps=1e-6, rtol=1e-6)
+    assert [c.name for c in checks] == [f.name for f in problem.factors]
+    failed = [str(c) for c in checks if not c.ok]
+    assert not failed, failed
+
+
+def _yaw_rate_factor(b: int, n: int, fn=None) -> Factor:
+    """The example factor of check_jacobians' docstring (the whitened yaw rate)."""
+
+    def yaw_rate(omega_b, sigma):
+        return omega_b[..., 2:] / sigma
+
+    return Factor(
+        name="yaw_rate",
+        fn=fn or functools.partial(yaw_rate, sigma=0.1),
+        variables=(VarRef("omega_b"),),
+        data=(),
+        weight=torch.ones(b * n, 1, dtype=DT),
+        span="node",
+        linear=True,
+    )
+
+
+def test_check_jacobians_passes_the_docstring_example_and_fails_a_wrong_jacobian():
+    x = _random_state(8, 2, torch.Generator().manual_seed(4), 1.0)
+    (check,) = check_jacobians(_yaw_rate_factor(1, 8), x)
+    assert check.ok and check.name == "yaw_rate" and check.max_error < 1e-8
+    # a residual that hides part of its dependence from autograd: torch.func's Jacobian
+    # misses it, the finite differences see it
+    hidden = _yaw_rate_factor(1, 8, fn=lambda w: (w[..., 2:] + w[..., :1].detach() ** 2) / 0.1)
+    (check,) = check_jacobians(hidden, x)
+    assert not check.ok and check.max_error > 1.0 and "FAILED" in str(check)
+    # a q_lb factor: the differences are taken through the rotation's ⊕, not additively
+    tilt = Factor(
+        name="tilt",
+        fn=lambda q: so3_log(q)[..., :2],
+        variables=(VarRef("q_lb"),),
+        data=(),
+        weight=torch.ones(8, 2, dtype=DT),
+        span="node",
+    )
+    assert check_jacobians(tilt, x)[0].ok
 
 
 def test_linear_factor_jacobians_are_state_independent(truth, array):

@@ -18,8 +18,8 @@ from pdr.smooth.config import (
     SolverOptions,
     StanceModel,
 )
-from pdr.smooth.problem import build_problem
-from pdr.smooth.solver import Status, levenberg_marquardt
+from pdr.smooth.problem import Linearization, build_problem
+from pdr.smooth.solver import NielsenDamping, Status, levenberg_marquardt
 from pdr.smooth.state import SmootherState
 from pdr.smooth.uncertainty import marginals, system_factor
 
@@ -355,3 +355,27 @@ def test_unconverged_run_returns_the_system_at_its_state(truth):
     fresh = problem.linearize(res.state)
     assert torch.equal(res.linearization.diag, fresh.diag)
     assert torch.equal(res.linearization.grad, fresh.grad)
+
+
+def test_nielsen_damping_follows_its_rule():
+    options = SolverOptions(initial_damping=1e-3)
+    damping = NielsenDamping.start(options, torch.zeros(5, dtype=DT))
+    damping.nu = torch.tensor([2.0, 2.0, 2.0, 4.0, 8.0], dtype=DT)
+    rho = torch.tensor([1.0, 0.5, 1e-9, -1.0, -1.0], dtype=DT)
+    accepted = torch.tensor([True, True, True, False, False])
+    running = torch.tensor([True, True, True, True, False])
+    damping.update(rho, accepted, running)
+    # accepted: ×1/3 at ρ = 1, ×1 at ρ = ½, ×2 as ρ → 0, ν back to 2; rejected: ×ν, ν doubles;
+    # a walk no longer running keeps both
+    expected = torch.tensor([1e-3 / 3, 1e-3, 2e-3, 4e-3, 1e-3], dtype=DT)
+    assert torch.allclose(damping.lam, expected, rtol=1e-8, atol=0)
+    assert damping.nu.tolist() == [2.0, 2.0, 2.0, 8.0, 8.0]
+    lin = Linearization(
+        cost=torch.ones(1, dtype=DT),
+        diag=torch.diag(torch.tensor([4.0, 1e-9], dtype=DT))[None, None],
+        sub=torch.zeros(1, 0, 2, 2, dtype=DT),
+        grad=torch.zeros(1, 1, 2, dtype=DT),
+    )
+    assert damping.matrix(lin).tolist() == [[[4.0, options.min_diagonal]]]
+    identity = NielsenDamping.start(SolverOptions(damping="identity"), torch.zeros(1, dtype=DT))
+    assert identity.matrix(lin).tolist() == [[[1.0, 1.0]]]

@@ -3,17 +3,11 @@ import pytest
 
 pytest.importorskip("lightning")
 
-from pdr.ekf import ekf_trajectory  # noqa: E402
-from pdr.metrics import evaluate  # noqa: E402
 from pdr.sim.presets import simulate_preset  # noqa: E402
-from pdr.smooth.config import SmootherConfig  # noqa: E402
 from training.downstream import (  # noqa: E402
     SOURCES,
-    ekf_armse,
     ekf_threshold,
     evaluate_downstream,
-    median,
-    smoother_armse,
     table,
 )
 
@@ -27,14 +21,6 @@ def sim_walks():
     ]
 
 
-def test_batched_ekf_armse_is_the_single_walk_evaluation(sim_walks):
-    stances = [w.stance for w in sim_walks]
-    batched = ekf_armse(sim_walks, stances)
-    single = [evaluate(w, ekf_trajectory(w, w.stance))["armse_2d_m"] for w in sim_walks]
-    np.testing.assert_allclose(batched, single, rtol=1e-9)
-    assert all(0.0 < e < 0.5 for e in batched)
-
-
 def test_downstream_table_has_every_source_and_the_median(sim_walks):
     res = evaluate_downstream(sim_walks, sim_walks, ["ekf"], log=lambda *_: None)
     names = [w.name for w in sim_walks]
@@ -46,13 +32,6 @@ def test_downstream_table_has_every_source_and_the_median(sim_walks):
     lines = text.splitlines()
     assert len(lines) == 2 + len(names) + 1 and lines[-1].startswith("| **median**")
     assert "n/a" in lines[-1]  # simulated walks carry no source_best_error_m
-
-
-def test_a_smoother_failure_is_reported_not_raised(sim_walks):
-    w = sim_walks[1]
-    r = smoother_armse(w, np.zeros(w.n_samples, dtype=bool), SmootherConfig())
-    assert r["armse_2d_m"] is None and "no stance phase" in r["error"]
-    assert median([None, 1.0, 3.0]) == 2.0 and median([None]) is None
 
 
 def test_ekf_threshold_picks_the_grid_point_that_keeps_only_true_stance(sim_walks):

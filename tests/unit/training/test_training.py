@@ -1,4 +1,5 @@
 import csv
+import dataclasses
 import json
 import os
 import subprocess
@@ -17,9 +18,11 @@ from pdr.detect.onnx_detector import OnnxStanceDetector, sha256_file  # noqa: E4
 from pdr.resources import config_path  # noqa: E402
 from training.__main__ import main as training_main  # noqa: E402
 from training.data import (  # noqa: E402
+    Augment,
     CropDataset,
     SeedSampler,
     StanceDataModule,
+    band_limit,
     label_weights,
     split_walk_dirs,
 )
@@ -69,6 +72,64 @@ def test_crops_are_deterministic_with_unweighted_warmup(toy_data_dir):
     torch.testing.assert_close(x, x2)
     assert torch.all(w[:warmup] == 0) and torch.any(w[warmup:] > 0)
     assert not torch.equal(ds[124][0], x)
+
+
+def test_band_limit_keeps_what_a_lower_rate_records_and_removes_the_rest():
+    t = np.arange(2000) / 200.0
+    slow, fast = np.sin(2 * np.pi * 3.0 * t), np.sin(2 * np.pi * 40.0 * t)
+    x = np.stack([slow, fast], axis=1)[:, None, :]  # (n, K=1, 2)
+    y = band_limit(x, 200.0, 50.0, phase=0.3)
+    inner = slice(200, -200)
+    assert np.max(np.abs(y[inner, 0, 0] - slow[inner])) < 0.02  # 3 Hz: kept
+    assert np.max(np.abs(y[inner, 0, 1])) < 0.05  # 40 Hz, above 0.4 x 50 Hz: gone
+    np.testing.assert_array_equal(band_limit(x, 200.0, 200.0, 0.0), x)
+
+
+def _crop(toy_data_dir, **augment):
+    dm = StanceDataModule(data_dir=str(toy_data_dir), **TINY_DATA, augment=Augment(**augment))
+    dm.setup("fit")
+    return dm.train_dataloader().dataset, dm
+
+
+def _longest_run(mask) -> int:
+    best = run = 0
+    for m in np.asarray(mask):
+        run = run + 1 if m else 0
+        best = max(best, run)
+    return best
+
+
+def test_stand_still_augmentation_holds_a_stance_sample(toy_data_dir):
+    ds, _ = _crop(toy_data_dir, stand_prob=1.0, stand_s=(1.5, 1.5))
+    runs = [_longest_run(ds[seed][1].numpy() > 0.5) for seed in range(6)]
+    assert max(runs) >= 300  # 1.5 s at 200 Hz held (a run may start before the crop's end)
+    plain, _ = _crop(toy_data_dir)
+    assert max(_longest_run(plain[seed][1].numpy() > 0.5) for seed in range(6)) < 300
+
+
+def test_missing_readings_augmentation_is_not_weighted_and_reads_as_the_mean(toy_data_dir):
+    ds, _ = _crop(toy_data_dir, missing_prob=1.0, missing_s=(0.2, 0.2))
+    x, _, w = ds[5]
+    assert torch.isfinite(x).all()
+    gone = torch.all(x == 0, dim=1)  # NaN features are standardized to 0 (the training mean)
+    assert int(gone.sum()) >= 40 and torch.all(w[gone] == 0)
+
+
+def test_walks_without_labels_are_labelled_from_the_reference_speed():
+    from pdr.sim import simulate_preset
+    from training.data import labelled, reference_stance
+
+    walk = simulate_preset("straight", duration=8.0, seed=0, biases="none")
+    stance, known = reference_stance(walk, window_s=0.1)
+    truth = np.asarray(walk.stance, dtype=bool)
+    assert known[10:-10].all() and not known[:10].any() and not known[-10:].any()
+    assert np.mean(stance[known] == truth[known]) > 0.9  # the simulator's own stance
+    walk.ref_p[100:110] = np.nan  # untracked: no label there
+    unlabelled = dataclasses.replace(walk, stance=None)
+    lw = labelled(unlabelled, margin=0, walk_weight=1.0, ref_weight=0.5)
+    assert np.all(lw.weight[100:110] == 0) and set(np.unique(lw.weight)) == {0.0, 0.5}
+    with pytest.raises(ValueError, match="neither stance labels nor reference positions"):
+        labelled(dataclasses.replace(unlabelled, ref_p=None), 0, 1.0, 0.5)
 
 
 def test_a_few_lightning_steps_train_the_network(toy_data_dir):
@@ -124,6 +185,22 @@ def test_cli_fit_then_export_writes_a_consistent_model_card(toy_data_dir, tmp_pa
     assert set(card["validation_sim"]) == {"sim/random/normal"}
     det = OnnxStanceDetector(out)
     assert det.threshold == card["threshold"]
+
+    # fine-tune from the exported detector: its weights and its card's normalization
+    tuned = StanceDetectorModule(hidden=8, dilations=(1, 2), init_from=str(out))
+    x = np.random.default_rng(0).standard_normal((1, 50, 8)).astype(np.float32)
+    with torch.no_grad():
+        p_torch = torch.sigmoid(tuned(torch.from_numpy(x)))[0].numpy()
+    np.testing.assert_allclose(p_torch, det.run(x[0]), atol=1e-5)
+    with pytest.raises(ValueError, match="model.hidden"):
+        StanceDetectorModule(hidden=4, dilations=(1, 2), init_from=str(out))
+    run2 = tmp_path / "tuned"
+    assert training_main(
+        tiny_fit_args(toy_data_dir, run2, "--data.val_positions", "[0]",
+                      "--model.init_from", str(out))
+    ) == 0  # fmt: skip
+    data = torch.load(run2 / "final.ckpt", weights_only=False)["StanceDataModule"]
+    assert data["feature_mean"] == card["normalization"]["mean"]
 
 
 @IN_PROCESS_CLI

@@ -109,7 +109,8 @@ def test_walks_without_a_reference_are_refused_by_name(label_checkpoint, toy_dat
     args = ["--init", str(label_checkpoint), "--out", str(tmp_path / "t"), "--data-dir",
             str(toy_data_dir), "--inner-val", "walk2"]  # fmt: skip
     assert trajectory.main(args) == 2
-    assert "walk1: the trajectory training needs stance labels and ref_p" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "walk1: the trajectory training needs reference positions (ref_p)" in err
 
 
 def test_the_warm_start_is_never_written_over(label_checkpoint, sim_data_dir, tmp_path, capsys):
