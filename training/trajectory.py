@@ -26,6 +26,14 @@ weights) runs on them and the checkpoint with the lowest median 2-D ARMSE
 row per step: loss terms, gradient norm, and whether the step was skipped (a non-finite loss or
 gradient: nothing is applied then).
 
+With ``--estimator smoother`` the estimator is the MAP smoother on whole walks instead
+(:func:`pdr.smooth.api` with ``configs/smoother/real-single-imu.yaml``: soft stance weights, no
+robust loss): each step smooths ``walks_per_step`` training walks, warm-started from their last
+optimum, and the loss's gradient reaches the weights through the implicit function theorem
+(:func:`pdr.smooth.implicit.stance_weight_gradient`: one more linearization and block-tridiagonal
+solve, memory independent of the LM iterations); model selection by the soft smoother's median
+ARMSE on the inner validation walks.
+
 Writes ``<out>/best.ckpt`` (the warm start's Lightning checkpoint with the fine-tuned weights:
 ``python -m training export --ckpt <out>/best.ckpt …`` exports it), ``log.csv``, ``eval.csv``.
 """
@@ -157,6 +165,15 @@ class Trainer:
         self.inner_val = [w for w, i in zip(walks, inner, strict=True) if i]
         self.train = [prepare(w, self.crop, dm.hparams.ignore_margin, dm.hparams.vicon_weight)
                       for w, i in zip(walks, inner, strict=True) if not i]  # fmt: skip
+        self.warm: dict = {}
+        if args.estimator == "smoother":
+            from pdr.config import load_config
+            from pdr.resources import config_path
+            from pdr.smooth.config import SmootherConfig
+
+            self.smoother_cfg = load_config(
+                SmootherConfig, config_path("smoother", "real-single-imu.yaml")
+            )
         self.rng = np.random.default_rng(args.seed)
         self.opt = torch.optim.AdamW(self.net.parameters(), lr=args.lr, weight_decay=1e-4)
 
@@ -251,6 +268,82 @@ class Trainer:
         return {"soft_median_m": float(np.median(soft)), "hard_median_m": float(np.median(hard)),
                 "soft": soft, "hard": hard}  # fmt: skip
 
+    def _smoothed(self, key: tuple[str, int], walk: Walk, p: np.ndarray):
+        """``(problem, weights, state)``: the soft-stance smoother's optimum for ``p (T,)``.
+
+        Warm-started from the walk's last optimum; the first start (and the orientation prior's
+        reference) is the EKF's with the mask p ≥ 0.5, then held.
+        """
+        from pdr.smooth.api import align_gauge, initial_state
+        from pdr.smooth.problem import build_problem
+        from pdr.smooth.solver import levenberg_marquardt
+
+        batch = to_batch([walk], stance=[p], dtype=torch.float64)
+        weights = batch.stance.to(batch.t) * batch.mask
+        gravity = torch.tensor([walk.gravity()], dtype=torch.float64)
+        if key not in self.warm:
+            x0 = initial_state(batch, weights >= 0.5, gravity)
+            self.warm[key] = (x0, align_gauge(x0).q_lb[:, 0])
+        x0, q_ref = self.warm[key]
+        problem = build_problem(batch, weights, gravity, q_ref, self.smoother_cfg)
+        state = levenberg_marquardt(problem, x0, self.smoother_cfg.solver).state
+        self.warm[key] = (state, q_ref)
+        return problem, weights, state
+
+    def step_smoother(self) -> dict:
+        """One optimizer step on ``walks_per_step`` whole training walks through the smoother."""
+        from pdr.smooth.implicit import stance_weight_gradient
+
+        a = self.args
+        which = self.rng.choice(len(self.train), size=min(a.walks_per_step, len(self.train)),
+                                replace=False)  # fmt: skip
+        self.opt.zero_grad()
+        traj_sum, bce_sum, rmses = 0.0, 0.0, []
+        for i in which:
+            tw = self.train[i]
+            logit = self.logits(torch.from_numpy(self.features(tw.walk, augment=True))[None])[0]
+            p = torch.sigmoid(logit).double()
+            problem, weights, state = self._smoothed(("train", int(i)), tw.walk,
+                                                     p.detach().numpy())  # fmt: skip
+            ok = torch.from_numpy(np.isfinite(tw.walk.ref_p).all(1))
+            pos = state.p_l.detach().clone().requires_grad_(True)
+            ref = torch.from_numpy(tw.walk.ref_p[ok.numpy()])[None]
+            rmse = se2_rmse(pos[:, ok], ref)
+            traj = torch.log(rmse + EPS_RMSE).sum()
+            traj.backward()
+            dl_dw = stance_weight_gradient(problem, state, weights, pos.grad)[0]
+            y = torch.from_numpy(tw.labels.astype(np.float32))
+            lw = torch.from_numpy(tw.label_weight.astype(np.float32))
+            bce = F.binary_cross_entropy_with_logits(
+                logit, y, weight=lw, pos_weight=self.module.pos_weight, reduction="sum"
+            ) / lw.sum().clamp_min(1.0)
+            ((p * dl_dw).sum() + a.aux * bce).div(len(which)).backward()
+            traj_sum += float(traj.detach())
+            bce_sum += float(bce.detach())
+            rmses.append(float(rmse.detach()))
+        grad = torch.nn.utils.clip_grad_norm_(self.net.parameters(), a.clip)
+        skipped = not (math.isfinite(traj_sum) and bool(torch.isfinite(grad)))
+        if not skipped:
+            self.opt.step()
+        traj, bce = traj_sum / len(which), bce_sum / len(which)
+        return {"loss": traj + a.aux * bce, "traj": traj, "bce": bce,
+                "median_crop_rmse_m": float(np.median(rmses)), "grad_norm": float(grad),
+                "skipped": int(skipped)}  # fmt: skip
+
+    def evaluate_smoother(self) -> dict:
+        """Median 2-D ARMSE (m) of the soft-stance smoother on the inner validation walks."""
+        self.net.eval()
+        soft = []
+        with torch.no_grad():
+            for j, w in enumerate(self.inner_val):
+                x = torch.from_numpy(self.features(w, augment=False))[None]
+                p = torch.sigmoid(self.logits(x))[0].double().numpy()
+                state = self._smoothed(("inner", j), w, p)[2]
+                soft.append(armse_2d(state.p_l[0].numpy(), w.ref_p))
+        self.net.train()
+        return {"soft_median_m": float(np.median(soft)), "hard_median_m": math.nan,
+                "soft": soft, "hard": []}  # fmt: skip
+
     def save(self, path: Path) -> None:
         """The warm start's checkpoint with the current weights."""
         ckpt = dict(self.ckpt)
@@ -283,6 +376,13 @@ def main(argv: list[str] | None = None) -> int:
         help="the filter gets the 0/1 mask at p >= 0.5 (its gradient taken as p's); model "
         "selection by the masked EKF",
     )  # fmt: skip
+    parser.add_argument(
+        "--estimator", choices=("ekf", "smoother"), default="ekf",
+        help="ekf: crops through the differentiable EKF; smoother: whole walks through the MAP "
+        "smoother (implicit gradient)",
+    )  # fmt: skip
+    parser.add_argument("--walks-per-step", type=int, default=6,
+                        help="whole walks per step (--estimator smoother)")  # fmt: skip
     parser.add_argument("--eval-every", type=int, default=5)
     parser.add_argument(
         "--inner-val", default=None, metavar="NAMES",
@@ -312,22 +412,26 @@ def main(argv: list[str] | None = None) -> int:
     log, ev = None, csv.writer(eval_f)
     ev.writerow(["step", "time_s", "soft_median_m", "hard_median_m", "soft", "hard"])
     best = math.inf
+    smoother = args.estimator == "smoother"
+    evaluate = trainer.evaluate_smoother if smoother else trainer.evaluate
+    train_step = trainer.step_smoother if smoother else trainer.step
     for step in range(args.steps + 1):
         if step % args.eval_every == 0 or step == args.steps:
-            r = trainer.evaluate()
+            r = evaluate()
             ev.writerow([step, round(time.perf_counter() - start, 1), r["soft_median_m"],
                          r["hard_median_m"], " ".join(f"{x:.4f}" for x in r["soft"]),
                          " ".join(f"{x:.4f}" for x in r["hard"])])  # fmt: skip
             eval_f.flush()
-            print(f"step {step}: inner-val EKF median soft {r['soft_median_m']:.4f} m, "
-                  f"hard {r['hard_median_m']:.4f} m", flush=True)  # fmt: skip
+            print(f"step {step}: inner-val {args.estimator} median soft "
+                  f"{r['soft_median_m']:.4f} m, hard {r['hard_median_m']:.4f} m",
+                  flush=True)  # fmt: skip
             score = r["hard_median_m" if args.straight_through else "soft_median_m"]
             if score < best:
                 best = score
                 trainer.save(out / "best.ckpt")
         if step == args.steps:
             break
-        row = {"step": step + 1, **trainer.step(), "time_s": round(time.perf_counter() - start, 1)}
+        row = {"step": step + 1, **train_step(), "time_s": round(time.perf_counter() - start, 1)}
         if log is None:
             log = csv.DictWriter(log_f, fieldnames=list(row))
             log.writeheader()
@@ -338,7 +442,7 @@ def main(argv: list[str] | None = None) -> int:
     log_f.close()
     eval_f.close()
     kind = "masked" if args.straight_through else "soft"
-    print(f"best inner-val median ({kind} EKF) {best:.4f} m → {out / 'best.ckpt'}")
+    print(f"best inner-val median ({kind} {args.estimator}) {best:.4f} m → {out / 'best.ckpt'}")
     return 0
 
 

@@ -8,7 +8,8 @@ Layout: :mod:`~pdr.smooth.state` (state, tangent layout, ⊕), :mod:`~pdr.smooth
 (residuals), :mod:`~pdr.smooth.problem` (Jacobians, assembly, :func:`check_jacobians` for a
 new factor), :mod:`~pdr.smooth.blocktri` (linear algebra), :mod:`~pdr.smooth.solver` (LM),
 :mod:`~pdr.smooth.uncertainty` (marginals), :mod:`~pdr.smooth.api` (walks in, trajectories
-out), :mod:`~pdr.smooth.device` (device helpers).
+out), :mod:`~pdr.smooth.implicit` (the optimum's gradient in the stance weights),
+:mod:`~pdr.smooth.device` (device helpers).
 """
 
 from pdr.smooth.api import (

@@ -72,6 +72,22 @@ def test_trajectory_fine_tuning_steps_logs_and_exports(sim_data_dir, label_check
     OnnxStanceDetector(onnx)
 
 
+def test_whole_walk_fine_tuning_through_the_smoother_takes_finite_steps(
+    sim_data_dir, label_checkpoint, tmp_path
+):
+    out = tmp_path / "smooth"
+    args = ["--init", str(label_checkpoint), "--out", str(out), "--estimator", "smoother",
+            "--steps", "1", "--walks-per-step", "2", "--eval-every", "1", "--inner-val", "walk2",
+            "--data-dir", str(sim_data_dir), "--lr", "1e-2"]  # fmt: skip
+    assert trajectory.main(args) == 0
+    (row,) = csv.DictReader((out / "log.csv").open())
+    assert row["skipped"] == "0" and float(row["grad_norm"]) > 0
+    assert 0 < float(row["median_crop_rmse_m"]) < 10  # whole-walk RMSE after the SE(2) fit
+    evals = list(csv.DictReader((out / "eval.csv").open()))
+    assert [int(r["step"]) for r in evals] == [0, 1]
+    assert all(0 < float(r["soft_median_m"]) < 10 for r in evals)
+
+
 def test_a_non_finite_loss_skips_the_step(
     sim_data_dir, label_checkpoint, tmp_path, monkeypatch, capsys
 ):
