@@ -166,6 +166,7 @@ class Trainer:
         self.train = [prepare(w, self.crop, dm.hparams.ignore_margin, dm.hparams.vicon_weight)
                       for w, i in zip(walks, inner, strict=True) if not i]  # fmt: skip
         self.warm: dict = {}
+        self.solves: list[tuple[int, bool]] = []
         if args.estimator == "smoother":
             from pdr.config import load_config
             from pdr.resources import config_path
@@ -272,7 +273,9 @@ class Trainer:
         """``(problem, weights, state)``: the soft-stance smoother's optimum for ``p (T,)``.
 
         Warm-started from the walk's last optimum; the first start (and the orientation prior's
-        reference) is the EKF's with the mask p ≥ 0.5, then held.
+        reference) is the EKF's with the mask p ≥ 0.5, then held. Each solve's iterations and
+        whether it converged are appended to ``solves`` (an optimum not converged to makes the
+        implicit gradient approximate: the log counts them).
         """
         from pdr.smooth.api import align_gauge, initial_state
         from pdr.smooth.problem import build_problem
@@ -286,9 +289,10 @@ class Trainer:
             self.warm[key] = (x0, align_gauge(x0).q_lb[:, 0])
         x0, q_ref = self.warm[key]
         problem = build_problem(batch, weights, gravity, q_ref, self.smoother_cfg)
-        state = levenberg_marquardt(problem, x0, self.smoother_cfg.solver).state
-        self.warm[key] = (state, q_ref)
-        return problem, weights, state
+        res = levenberg_marquardt(problem, x0, self.smoother_cfg.solver)
+        self.warm[key] = (res.state, q_ref)
+        self.solves.append((res.iterations[0], res.status[0].name == "CONVERGED"))
+        return problem, weights, res.state
 
     def step_smoother(self) -> dict:
         """One optimizer step on ``walks_per_step`` whole training walks through the smoother."""
@@ -298,6 +302,7 @@ class Trainer:
         which = self.rng.choice(len(self.train), size=min(a.walks_per_step, len(self.train)),
                                 replace=False)  # fmt: skip
         self.opt.zero_grad()
+        self.solves = []
         traj_sum, bce_sum, rmses = 0.0, 0.0, []
         for i in which:
             tw = self.train[i]
@@ -328,7 +333,8 @@ class Trainer:
         traj, bce = traj_sum / len(which), bce_sum / len(which)
         return {"loss": traj + a.aux * bce, "traj": traj, "bce": bce,
                 "median_crop_rmse_m": float(np.median(rmses)), "grad_norm": float(grad),
-                "skipped": int(skipped)}  # fmt: skip
+                "skipped": int(skipped), "lm_iterations": sum(n for n, _ in self.solves),
+                "unconverged": sum(not c for _, c in self.solves)}  # fmt: skip
 
     def evaluate_smoother(self) -> dict:
         """Median 2-D ARMSE (m) of the soft-stance smoother on the inner validation walks."""

@@ -82,6 +82,7 @@ def test_whole_walk_fine_tuning_through_the_smoother_takes_finite_steps(
     assert trajectory.main(args) == 0
     (row,) = csv.DictReader((out / "log.csv").open())
     assert row["skipped"] == "0" and float(row["grad_norm"]) > 0
+    assert int(row["lm_iterations"]) >= 2 and 0 <= int(row["unconverged"]) <= 2
     assert 0 < float(row["median_crop_rmse_m"]) < 10  # whole-walk RMSE after the SE(2) fit
     evals = list(csv.DictReader((out / "eval.csv").open()))
     assert [int(r["step"]) for r in evals] == [0, 1]
