@@ -13,7 +13,7 @@ import argparse
 import json
 from pathlib import Path
 
-from pdr.cli.cmd_run import run_stages, step
+from pdr.cli.cmd_run import can_plot, run_stages, step
 from pdr.data.atomic import check_output_dir
 from pdr.errors import PdrError
 
@@ -59,15 +59,17 @@ def run(args: argparse.Namespace) -> int:
     smoothed, ekf = str(out / "smoother"), str(out / "ekf")
     step(["simulate", "--preset", "rectangle", "--laps", str(args.laps), "--seed",
           str(args.seed), "--out", walk])  # fmt: skip
+    plotted = can_plot()
     status = run_stages(walk, smoothed, stance, detector=args.detector, max_iter=args.max_iter,
-                        ekf=ekf)  # fmt: skip
+                        ekf=ekf, plot=plotted)  # fmt: skip
     metrics = {d: json.loads((Path(d) / "metrics.json").read_text()) for d in (smoothed, ekf)}
     print(f"\n{'':38s} {'smoother':>34s} {'EKF baseline':>34s}")
     for key, label, scale, unit in _SUMMARY:
         row = [_fmt(metrics[d].get(key), scale) for d in (smoothed, ekf)]
         print(f"{label + ' (' + unit + ')':38s} {row[0]:>34s} {row[1]:>34s}")
+    figures = ", *.png" if plotted else ""
     print(f"\npdr demo wrote {out.resolve()}: walk/, stance.csv, smoother/ (trajectory.csv, "
-          "report.json, metrics.json, *.png), ekf/")  # fmt: skip
+          f"report.json, metrics.json{figures}), ekf/")  # fmt: skip
     if status:
         print("pdr demo: the smoother did not converge (exit status 3): see "
               f"{Path(smoothed) / 'report.json'}")  # fmt: skip

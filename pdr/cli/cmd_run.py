@@ -148,7 +148,7 @@ def run_stages(
     return status
 
 
-def _can_plot() -> bool:
+def can_plot() -> bool:
     """Whether matplotlib imports; else one warning (the figures are skipped)."""
     try:
         import matplotlib  # noqa: F401
@@ -223,7 +223,7 @@ def run(args: argparse.Namespace) -> int:
         if cfg.stance.learned_soft:
             smooth_args.append("--soft")
     evaluated = walk.ref_p is not None
-    plotted = not args.no_plot and _can_plot()
+    plotted = not args.no_plot and can_plot()
     status = run_stages(
         args.walk, str(out), args.stance or str(out / "stance.csv"), detector=detector,
         detect_args=tuple(detect_args), smooth_args=tuple(smooth_args), max_iter=args.max_iter,

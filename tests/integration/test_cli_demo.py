@@ -31,3 +31,16 @@ def test_demo_runs_every_stage(tmp_path, capsys):
 def test_demo_refuses_zero_laps(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path / "d"), "--laps", "0"]) == 2
     assert "--laps must be >= 1" in capsys.readouterr().err
+
+
+def test_demo_without_matplotlib_skips_the_figures_with_one_warning(tmp_path, capsys, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib: ImportError
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--laps", "1", "--max-iter", "1"]) in (0, 3)
+    captured = capsys.readouterr()
+    assert captured.err.count("matplotlib is not installed") == 1
+    assert "$ pdr plot" not in captured.out and "*.png" not in captured.out
+    assert (out / "smoother" / "metrics.json").is_file()
+    assert not (out / "smoother" / "trajectory.png").exists()
