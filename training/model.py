@@ -220,6 +220,10 @@ def load_onnx_weights(net: StanceTCN, path: str, lookahead: int) -> dict:
     import onnx
     from onnx import numpy_helper
 
+    card_path = Path(path).with_suffix(".json")
+    for needed in (Path(path), card_path):
+        if not needed.is_file():
+            raise ValueError(f"model.init_from: {needed} does not exist (the .onnx and its card)")
     weights = {
         i.name.removeprefix("net."): numpy_helper.to_array(i)
         for i in onnx.load(path).graph.initializer
@@ -233,7 +237,7 @@ def load_onnx_weights(net: StanceTCN, path: str, lookahead: int) -> dict:
                 f"{got} there: set model.hidden / kernel_size / dilations to its architecture"
             )
     net.load_state_dict({n: torch.from_numpy(weights[n].copy()) for n in state})
-    card = json.loads(Path(path).with_suffix(".json").read_text())
+    card = json.loads(card_path.read_text())
     if card["lookahead"] != lookahead:
         raise ValueError(f"{path}: look-ahead {card['lookahead']}, configured {lookahead}")
     return card

@@ -273,10 +273,11 @@ class Trainer:
         """``(problem, weights, state)``: the soft-stance smoother's optimum for ``p (T,)``.
 
         Warm-started from the walk's last optimum; the first start (and the orientation prior's
-        reference) is the EKF's with the mask p ≥ 0.5, then held. Each solve's iterations and
-        whether it converged are appended to ``solves`` (an optimum not converged to makes the
-        implicit gradient approximate: the log counts them).
+        reference) is the EKF's with the mask ``stance_mask(p)``, then held. Each solve's
+        iterations and whether it converged are appended to ``solves`` (an optimum not
+        converged to makes the implicit gradient approximate: the log counts them).
         """
+        from pdr.detect import stance_mask
         from pdr.smooth.api import align_gauge, initial_state
         from pdr.smooth.problem import build_problem
         from pdr.smooth.solver import levenberg_marquardt
@@ -285,7 +286,7 @@ class Trainer:
         weights = batch.stance.to(batch.t) * batch.mask
         gravity = torch.tensor([walk.gravity()], dtype=torch.float64)
         if key not in self.warm:
-            x0 = initial_state(batch, weights >= 0.5, gravity)
+            x0 = initial_state(batch, stance_mask(weights), gravity)
             self.warm[key] = (x0, align_gauge(x0).q_lb[:, 0])
         x0, q_ref = self.warm[key]
         problem = build_problem(batch, weights, gravity, q_ref, self.smoother_cfg)

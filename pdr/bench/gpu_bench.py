@@ -40,14 +40,10 @@ from pdr.data.atomic import atomic_path
 from pdr.metrics import evaluate
 from pdr.sim import simulate_preset
 from pdr.smooth.api import smooth
+from pdr.smooth.device import sync
 
 SCHEMA = "pdr-gpu-bench/1"
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
-
-
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
 
 
 def _reset_peak(device: torch.device) -> None:
@@ -62,11 +58,11 @@ def _peak_mib(device: torch.device) -> float | None:
 
 def timed_smooth(walks, device: torch.device, dtype: torch.dtype, config) -> dict:
     """Smooth ``walks`` in one call; wall s, iterations, statuses, ATE (m), peak MiB, results."""
-    _sync(device)
+    sync(device)
     _reset_peak(device)
     t0 = time.perf_counter()
     results = smooth(walks, None, config, device=device, dtype=dtype)
-    _sync(device)
+    sync(device)
     wall = time.perf_counter() - t0
     ate = [evaluate(w, r.trajectory)["ate_rmse_m"] for w, r in zip(walks, results, strict=True)]
     return {
@@ -208,7 +204,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--budget-s", type=float, default=270.0, help="start no section after")
     parser.add_argument("--json", metavar="FILE", help="write the results here")
     args = parser.parse_args(argv)
-    device = torch.device(args.device)
+    try:
+        device = torch.device(args.device)
+    except RuntimeError as e:
+        print(f"gpu_bench: error: --device {args.device}: {e}", file=sys.stderr)
+        return 2
     if device.type == "cuda" and not torch.cuda.is_available():
         print("gpu_bench: error: --device cuda: no CUDA device is available", file=sys.stderr)
         return 2

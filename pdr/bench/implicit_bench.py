@@ -16,14 +16,13 @@ import warnings
 import numpy as np
 import torch
 
+from pdr.bench.smoother_bench import setup
 from pdr.config import load_config
 from pdr.data.io import read_walk
-from pdr.data.walk import to_batch
+from pdr.errors import PdrError
 from pdr.resources import config_path
-from pdr.smooth.api import align_gauge, initial_state
 from pdr.smooth.config import SmootherConfig
 from pdr.smooth.implicit import stance_weight_gradient
-from pdr.smooth.problem import build_problem
 from pdr.smooth.solver import levenberg_marquardt
 
 
@@ -36,12 +35,8 @@ def measure(walk, config: SmootherConfig) -> dict:
 
         p = detect_stance(walk, "learned").p_stance.astype(np.float64)
     w = 0.05 + 0.9 * p
-    batch = to_batch([walk], stance=[w], dtype=torch.float64)
-    weights = batch.stance.to(batch.t) * batch.mask
-    gravity = torch.tensor([walk.gravity(config.gravity)], dtype=torch.float64)
     t0 = time.process_time()
-    x0 = initial_state(batch, weights >= 0.5, gravity)
-    problem = build_problem(batch, weights, gravity, align_gauge(x0).q_lb[:, 0], config)
+    _, weights, _, x0, problem = setup([walk], config, [w])
     res = levenberg_marquardt(problem, x0, config.solver)
     solve = time.process_time() - t0
     t0 = time.process_time()
@@ -71,10 +66,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        walk = read_walk(args.walk)
-    r = measure(walk, load_config(SmootherConfig, args.config))
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            walk = read_walk(args.walk)
+        r = measure(walk, load_config(SmootherConfig, args.config))
+    except (PdrError, ValueError) as e:  # a bad walk or config; a robust loss (ValueError)
+        print(f"implicit_bench: error: {e}", file=sys.stderr)
+        return 2
     print(
         f"{walk.name}: {r['samples']} samples, {r['iterations']} LM iterations ({r['status']}): "
         f"solve {r['solve_s']:.2f} s CPU, {r['per_iteration_s']:.2f} s per iteration; implicit "

@@ -155,13 +155,17 @@ def acceptance_walk(laps: int | None = 10, cut_s: float | None = None):
     return walk if cut_s is None else crop(walk, None, float(walk.t[0]) + cut_s)
 
 
-def setup(walks, config):
-    """``(batch, stance, gravity, x0, problem)`` exactly as :func:`smooth_batch` builds them."""
+def setup(walks, config, stances=None):
+    """``(batch, stance, gravity, x0, problem)`` exactly as :func:`smooth_batch` builds them.
+
+    ``stances``: per walk ``(T,)`` stance weights in [0, 1]; None: the walks' labels.
+    """
     from pdr.data.walk import to_batch
     from pdr.smooth.api import align_gauge, initial_state
     from pdr.smooth.problem import build_problem
 
-    stances = [np.asarray(w.stance, dtype=np.float64) for w in walks]
+    if stances is None:
+        stances = [np.asarray(w.stance, dtype=np.float64) for w in walks]
     batch = to_batch(walks, stance=stances, dtype=torch.float64)
     gravity = torch.tensor([w.gravity(config.gravity) for w in walks], dtype=torch.float64)
     stance = batch.stance.to(batch.t) * batch.mask

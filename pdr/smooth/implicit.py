@@ -27,9 +27,8 @@ from pdr.smooth.state import SmootherState, tangent_index
 
 Tensor = torch.Tensor
 
-#: The factors weighted by the stance weights (``build_problem``), and their span.
-STANCE_FACTORS = {"zero_velocity": "node", "zero_angular_rate": "node", "zero_height": "node",
-                  "equal_height": "pair"}  # fmt: skip
+#: The factors weighted by the stance weights (``build_problem``).
+STANCE_FACTORS = ("zero_velocity", "zero_angular_rate", "zero_height", "equal_height")
 
 
 def stance_weight_gradient(
@@ -59,33 +58,14 @@ def stance_weight_gradient(
     for i, f in enumerate(problem.factors):
         if f.name not in STANCE_FACTORS:
             continue
-        r, jac = (x.to(lam.dtype) for x in problem._jacobian(i, f, state))
-        per_row = -(torch.einsum("mrd,md->mr", jac, _gather(problem, i, lam)) * r).sum(-1)
-        per_row = per_row.reshape(problem.batch, -1)
-        if STANCE_FACTORS[f.name] == "node":
+        r, j_lam = problem.jacobian_product(i, state, lam)
+        per_row = -(j_lam * r).sum(-1).reshape(problem.batch, -1)
+        if f.span == "node":
             grad += per_row * mask
-        else:  # weighted by min(w_k, w_k+1): the gradient goes to the smaller weight
+        else:  # a pair weighted by min(w_k, w_k+1): the gradient goes to the smaller weight
             w = weights.to(lam)
             pair = mask[:, :-1] & mask[:, 1:]
             left = (w[:, :-1] <= w[:, 1:]) & pair
             grad[:, :-1] += per_row * left
             grad[:, 1:] += per_row * (~left & pair)
     return grad
-
-
-def _gather(problem: Problem, i: int, lam: Tensor) -> Tensor:
-    """Factor ``i``'s Jacobian columns of the node vectors ``lam (B, N, n)``: ``(M, D)``."""
-    f = problem.factors[i]
-    m = problem._span_nodes(f)
-    idx = problem._index[i]
-    width = sum(len(tgt) for part, (_, tgt) in idx.items() if part in ("g0", "g1"))
-    out = lam.new_zeros(problem.batch, m, width)
-    for part, start in (("g0", 0), ("g1", 1)):
-        if part in idx:
-            pos, tgt = idx[part]
-            values = lam[:, start : start + m][..., tgt]
-            if pos is None:
-                out = values
-            else:
-                out[..., pos] = values
-    return out.reshape(-1, width)

@@ -258,6 +258,32 @@ class Problem:
             js.append(torch.cat(jac, dim=-1))
         return torch.cat(rs), torch.cat(js)
 
+    def jacobian_product(
+        self, i: int, state: SmootherState, vectors: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """Factor ``i``'s residual ``r (M, R)`` and ``J v (M, R)`` for node vectors ``v``.
+
+        ``vectors``: ``(B, N, n)`` tangent vectors of every node; each row of the factor gets
+        the entries of its variables (the transpose of the gradient's scatter in
+        :meth:`linearize`). Row weights do not enter.
+        """
+        f = self.factors[i]
+        m = self._span_nodes(f)
+        idx = self._index[i]
+        r, jac = (x.to(vectors.dtype) for x in self._jacobian(i, f, state))
+        cols = vectors.new_zeros(
+            self.batch, m, jac.shape[-1] * (self.n_sensors if f.per_sensor else 1)
+        )
+        for part, start in (("g0", 0), ("g1", 1)):
+            if part in idx:
+                pos, tgt = idx[part]
+                values = vectors[:, start : start + m][..., tgt]
+                if pos is None:
+                    cols = values
+                else:
+                    cols[..., pos] = values
+        return r, torch.einsum("mrd,md->mr", jac, cols.reshape(-1, jac.shape[-1]))
+
     # ---- assembly ---------------------------------------------------------------------------
 
     def _scatter_index(self, f: Factor) -> dict[str, tuple[Tensor, Tensor]]:

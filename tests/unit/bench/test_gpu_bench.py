@@ -38,3 +38,8 @@ def test_a_spent_budget_skips_sections_and_says_so(tmp_path, capsys):
 def test_cuda_without_a_device_is_refused(capsys):
     assert gpu_bench.main(["--device", "cuda"]) == 2
     assert "no CUDA device" in capsys.readouterr().err
+
+
+def test_an_unknown_device_is_refused(capsys):
+    assert gpu_bench.main(["--device", "nodevice"]) == 2
+    assert "--device nodevice" in capsys.readouterr().err

@@ -13,3 +13,10 @@ def test_the_gradient_and_the_solve_are_timed_on_the_same_walk():
     assert r["finite"] and r["iterations"] >= 1 and r["samples"] == walk.n_samples
     assert r["solve_s"] > 0 and r["gradient_s"] > 0
     assert r["per_iteration_s"] * r["iterations"] == pytest.approx(r["solve_s"], rel=1e-12)
+
+
+def test_a_walk_that_cannot_be_read_is_an_error_not_a_traceback(tmp_path, capsys):
+    from pdr.bench.implicit_bench import main
+
+    assert main([str(tmp_path / "no-walk")]) == 2
+    assert "implicit_bench: error:" in capsys.readouterr().err

@@ -84,3 +84,22 @@ def test_a_robust_loss_is_refused(soft_walk):
     )
     with pytest.raises(ValueError, match="robust loss off"):
         stance_weight_gradient(problem, x0, batch.stance, torch.zeros_like(x0.p_l))
+
+
+def test_the_jacobian_product_is_the_transpose_of_the_gradient_scatter():
+    """Σ_factors Σ_rows (J v)·(w² r) = v · Jᵀ W² r, for every factor of a 4-IMU problem."""
+    walk = simulate_preset("straight", duration=1.0, seed=1)  # MIMU22BT: per-sensor factors
+    cfg = _config("equal")
+    batch = to_batch([walk], dtype=torch.float64)
+    stance = batch.stance.to(batch.t) * batch.mask
+    gravity = torch.tensor([walk.gravity()], dtype=torch.float64)
+    x0 = initial_state(batch, stance_mask(stance), gravity)
+    problem = build_problem(batch, stance, gravity, align_gauge(x0).q_lb[:, 0], cfg)
+    lin = problem.linearize(x0)
+    v = torch.from_numpy(np.random.default_rng(2).standard_normal(lin.grad.shape))
+    total = torch.zeros((), dtype=torch.float64)
+    for i, f in enumerate(problem.factors):
+        r, jv = problem.jacobian_product(i, x0, v)
+        total = total + (jv * f.weight**2 * r).sum()
+    expected = (v * lin.grad).sum()
+    assert float(total) == pytest.approx(float(expected), rel=1e-9)

@@ -194,6 +194,8 @@ def test_cli_fit_then_export_writes_a_consistent_model_card(toy_data_dir, tmp_pa
     np.testing.assert_allclose(p_torch, det.run(x[0]), atol=1e-5)
     with pytest.raises(ValueError, match="model.hidden"):
         StanceDetectorModule(hidden=4, dilations=(1, 2), init_from=str(out))
+    with pytest.raises(ValueError, match="does not exist"):
+        StanceDetectorModule(hidden=8, dilations=(1, 2), init_from=str(tmp_path / "none.onnx"))
     run2 = tmp_path / "tuned"
     assert training_main(
         tiny_fit_args(toy_data_dir, run2, "--data.val_positions", "[0]",
