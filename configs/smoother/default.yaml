@@ -6,6 +6,7 @@
 gravity: 9.81          # m/s², |g_L|; a walk's meta.json "gravity" wins
 weak_ratio: 0.1        # a bias whose marginal std exceeds this fraction of its prior std is weak
 time_stamps: actual    # actual | regular (a steady clock fitted to jittery stamps)
+initial: strapdown     # LM start: strapdown (tilt from gravity at stance, ZUPT de-drift) | ekf
 sensors:
   sigma_gyr: 0.0025        # rad/s per sample (MPU-9250 class at 200 Hz: 0.01 °/s/√Hz · √200)
   sigma_acc: 0.042         # m/s² per sample (300 µg/√Hz · √200)

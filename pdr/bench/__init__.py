@@ -6,6 +6,29 @@ smoother), :mod:`~pdr.bench.faults` (injected faults), :mod:`~pdr.bench.datasets
 
 from __future__ import annotations
 
+import argparse
+
+#: Sections of ``pdr bench`` (:mod:`~pdr.bench.smoother_bench`), and those run by default.
+SECTIONS = ("solve", "cli", "smoother", "baselines", "scaling", "batch", "profile", "faults")
+DEFAULT_SECTIONS = ("cli", "smoother", "baselines", "scaling", "batch")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """``pdr bench``'s ``--quick``, ``--json FILE``, ``--threads``, ``--only``, ``--device``.
+
+    Here, not in the benchmark modules, so that ``pdr bench --help`` needs no torch.
+    """
+    parser.add_argument("--quick", action="store_true", help="a smoke run of about a minute")
+    parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch threads (default 1, as the smoother)")  # fmt: skip
+    parser.add_argument("--only", nargs="+", choices=SECTIONS, metavar="SECTION",
+                        help=f"sections to run, of {', '.join(SECTIONS)} (default: "
+                        f"{', '.join(DEFAULT_SECTIONS)})")  # fmt: skip
+    parser.add_argument(
+        "--device", default="cpu", help="torch device of the solve section (the smoother: CPU)"
+    )
+
 
 def rss_mib(field_name: str) -> float:
     """A field (``VmRSS``: resident size, ``VmHWM``: its peak) of ``/proc/self/status``, MiB."""

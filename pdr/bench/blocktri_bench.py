@@ -279,7 +279,7 @@ def bench_memory(n: int, n_nodes: int, method: Method, threads: int) -> Record:
 def run_all(quick: bool, threads: int, device: torch.device, log: Callable[[str], None]) -> dict:
     """Every case of the module docstring; returns the JSON-ready result."""
     torch.set_num_threads(threads)
-    methods: tuple[Method, ...] = ("cr", "seq")
+    methods: tuple[Method, ...] = ("cr", "seq") if device.type == "cpu" else ("cr",)
     reps = 3
     results: list[Record] = []
 

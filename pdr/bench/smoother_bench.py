@@ -12,6 +12,9 @@ Sections (``--only`` picks some; the default runs all but ``solve``, ``profile``
 
 * ``solve``: the block-tridiagonal solve against SuperLU and LAPACK's banded Cholesky on random
   systems (:mod:`pdr.bench.blocktri_bench`).
+* ``cli``: ``pdr smooth`` on the acceptance walk as a user runs it (a fresh process: start-up,
+  reading, initial guess, LM, marginals, writing), next to ``python -c "import torch"``,
+  ``pdr smooth --help`` and ``pdr smooth --method ekf`` on the same walk (:func:`case_cli`).
 * ``smoother``: :func:`pdr.smooth.api.smooth_batch` to convergence on the acceptance walk,
   ``simulate_preset("rectangle", laps=10, seed=1)`` (~103 s at 200 Hz, MIMU22BT, K = 4,
   n = 42, N ≈ 20,600), true stance labels, ``configs/smoother/default.yaml``; wall time to
@@ -49,9 +52,10 @@ JSON written by ``--json FILE`` (schema ``"pdr-bench/2"``: ``pdr-bench/1`` of
     {"schema": "pdr-bench/2",
      "env": {... as pdr-bench/1 ..., "sections": [str], "cpu_count": int},
      "results": [                          # pdr-bench/1 records (section "solve") and
-       {"group": "smoother" | "sparse_gn" | "least_squares" | "scaling" | "batch",
+       {"group": "cli" | "smoother" | "sparse_gn" | "least_squares" | "scaling" | "batch",
         "solver": str,                     # "lm", "blocktri", "superlu", "scipy_trf",
-                                           # "batched", "one_by_one"
+                                           # "batched", "one_by_one"; cli: "import_torch",
+                                           # "help", "smooth", "ekf"
         "n": int, "n_nodes": int, "batch": int, "dtype": "float64", "repeats": int,
         "median_s": float, "min_s": float, "times_s": [float], "cpu_median_s": float,
         "cpu_times_s": [float],            # smoother/least_squares/batch: wall and CPU of the
@@ -90,7 +94,7 @@ import scipy.sparse
 import scipy.sparse.linalg
 import torch
 
-from pdr.bench import peak_rss_since, reset_peak_rss
+from pdr.bench import DEFAULT_SECTIONS, add_arguments, peak_rss_since, reset_peak_rss
 from pdr.bench.blocktri_bench import (
     Record,
     format_record,
@@ -102,8 +106,6 @@ from pdr.data.atomic import write_text_atomic
 from pdr.detect.registry import stance_mask
 from pdr.errors import PdrError
 
-SECTIONS = ("solve", "smoother", "baselines", "scaling", "batch", "profile", "faults")
-DEFAULT_SECTIONS = ("smoother", "baselines", "scaling", "batch")
 ACCEPTANCE = {"preset": "rectangle", "laps": 10, "seed": 1}
 
 
@@ -122,10 +124,11 @@ class Plan:
     scaling_iterations: int
     batch_sizes: tuple[int, ...]
     batch_s: float
+    cli_repeats: int
 
 
-FULL = Plan(10, None, 1, 20.0, 3, 3, 1.0, (10.0, 30.0, 120.0, 600.0), 2, (1, 8, 32), 10.0)
-QUICK = Plan(None, 5.0, 1, 2.0, 2, 2, 0.2, (4.0, 8.0, 16.0), 2, (1, 4), 2.0)
+FULL = Plan(10, None, 1, 20.0, 3, 3, 1.0, (10.0, 30.0, 120.0, 600.0), 2, (1, 8, 32), 10.0, 3)
+QUICK = Plan(None, 5.0, 1, 2.0, 2, 2, 0.2, (4.0, 8.0, 16.0), 2, (1, 4), 2.0, 1)
 
 
 # ---- shared pieces --------------------------------------------------------------------------
@@ -169,7 +172,7 @@ def setup(walks, config, stances=None):
     batch = to_batch(walks, stance=stances, dtype=torch.float64)
     gravity = torch.tensor([w.gravity(config.gravity) for w in walks], dtype=torch.float64)
     stance = batch.stance.to(batch.t) * batch.mask
-    x0 = initial_state(batch, stance_mask(stance), gravity)
+    x0 = initial_state(batch, stance_mask(stance), gravity, config.initial)
     q_ref = align_gauge(x0).q_lb[:, 0]
     problem = build_problem(batch, stance, gravity, q_ref, config)
     return batch, stance, gravity, x0, problem
@@ -231,16 +234,20 @@ def case_smoother(plan: Plan) -> Record:
 
     detail: ``timings_s`` (the median run's split, seconds), ``per_iteration_s`` (the same
     over its iterations, plus ``other``: trial costs and retraction), ``iterations``,
-    ``status``, ``reason``, ``ekf_start_s`` (the initial guess, not in the times),
-    ``final_cost``, ``duration_s`` of the walk.
+    ``status``, ``reason``, ``start_s`` (the initial guess of ``configs/smoother/default.yaml``,
+    not in the times) and its in-run baseline ``ekf_start_s`` (``initial: ekf``, the guess until
+    issue 14), ``final_cost``, ``duration_s`` of the walk.
     """
-    from pdr.smooth.api import smooth_batch
+    from pdr.smooth.api import initial_state, smooth_batch
 
     walk = acceptance_walk(plan.acceptance_laps, plan.acceptance_s)
     cfg = default_config()
-    t = _clock()
-    batch, stance, gravity, x0, _ = setup([walk], cfg)
-    ekf_s = _since(t)[0]
+    batch, stance, gravity, _, _ = setup([walk], cfg)
+    starts = {}
+    for method in ("ekf", cfg.initial):  # x0: the configured one, last
+        t = _clock()
+        x0 = initial_state(batch, stance_mask(stance), gravity, method)
+        starts[method] = _since(t)[0]
     base = reset_peak_rss()
     wall, cpu, outs = [], [], []
     for _ in range(plan.smoother_repeats):
@@ -265,10 +272,78 @@ def case_smoother(plan: Plan) -> Record:
     per["total"] = lm_s / it
     rec.detail = {
         "timings_s": dict(tm), "per_iteration_s": per, "iterations": out.iterations[0],
-        "status": out.status[0].name, "reason": out.reason[0], "ekf_start_s": ekf_s,
+        "status": out.status[0].name, "reason": out.reason[0],
+        "start_s": starts[cfg.initial], "ekf_start_s": starts["ekf"],
         "final_cost": out.cost_history[0][-1], "duration_s": float(walk.t[-1] - walk.t[0]),
     }  # fmt: skip
     return rec
+
+
+# ---- the whole command line call -----------------------------------------------------------
+
+
+def _timed_command(argv: list[str]) -> tuple[float, float, float, int]:
+    """Run ``argv``; its ``(wall s, CPU s, peak resident MiB, exit status)`` (Linux ``wait4``)."""
+    import subprocess
+
+    t = time.perf_counter()
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024, proc.returncode
+
+
+def case_cli(plan: Plan) -> list[Record]:
+    """``pdr smooth`` on the acceptance walk as a user runs it, with its in-run baselines.
+
+    Each command runs ``plan.cli_repeats`` times in a fresh process (``python -m pdr``):
+    ``import_torch`` (``python -c "import torch"``: what bounds the start-up), ``help``
+    (``pdr smooth --help``: the start-up), ``smooth`` (``pdr smooth WALK --stance labels
+    --out DIR``: start-up, reading, initial guess, LM, marginals, writing) and ``ekf`` (the same
+    with ``--method ekf``: the filter a user would otherwise pick). ``peak_rss_mb`` here is the
+    process's whole peak resident memory. detail: ``exit_status``; for ``smooth`` also
+    ``report_timings_s`` (report.json's LM and uncertainty split of the median run) and
+    ``outside_lm_s`` (wall less LM and uncertainty: start-up, I/O and the initial guess).
+    """
+    import tempfile
+
+    from pdr.data.io import write_walk
+    from pdr.smooth.state import tangent_dim
+
+    walk = acceptance_walk(plan.acceptance_laps, plan.acceptance_s)
+    py = [sys.executable, "-m", "pdr"]
+    records = []
+    with tempfile.TemporaryDirectory() as tmp:
+        write_walk(walk, os.path.join(tmp, "walk"))
+        commands = {
+            "import_torch": [sys.executable, "-c", "import torch"],
+            "help": py + ["smooth", "--help"],
+            "smooth": py + ["smooth", os.path.join(tmp, "walk"), "--stance", "labels", "--out"],
+            "ekf": py + ["smooth", os.path.join(tmp, "walk"), "--stance", "labels",
+                         "--method", "ekf", "--out"],
+        }  # fmt: skip
+        for name, argv in commands.items():
+            runs, reports = [], []
+            for i in range(plan.cli_repeats):
+                out = os.path.join(tmp, f"{name}{i}")
+                runs.append(_timed_command(argv + [out] if argv[-1] == "--out" else argv))
+                if runs[-1][3] not in (0, 3):  # 3: written, not converged (a figure still)
+                    raise PdrError(f"{' '.join(argv)} ended with exit status {runs[-1][3]}")
+                if name == "smooth":
+                    with open(os.path.join(out, "report.json")) as f:
+                        reports.append(json.load(f)["timings_s"])
+            wall = [r[0] for r in runs]
+            rec = Record("cli", name, tangent_dim(walk.n_sensors), walk.n_samples, 1, "float64")
+            _fill(rec, wall, [r[1] for r in runs], walk.n_samples)
+            rec.peak_rss_mb = max(r[2] for r in runs)
+            rec.detail = {"exit_status": [r[3] for r in runs]}
+            if name == "smooth":
+                median = sorted(range(len(wall)), key=wall.__getitem__)[len(wall) // 2]
+                rec.detail["report_timings_s"] = reports[median]
+                rec.detail["outside_lm_s"] = wall[median] - reports[median]["total"]
+            records.append(rec)
+    return records
 
 
 # ---- baseline (a): the same Gauss-Newton steps solved by SuperLU ----------------------------
@@ -570,9 +645,22 @@ def summarize(results: list[Record], quick: bool = False) -> list[dict]:
                 and all(getattr(r, k) == v for k, v in match.items())]  # fmt: skip
 
     out = []
+    cli = {name: find("cli", name) for name in ("help", "smooth", "ekf")}
+    whole = cli["smooth"][0].median_s if cli["smooth"] else None
+    out.append(_target("whole pdr smooth wall s (acceptance walk)", whole, "<= 8",
+                       lambda v: v <= 8.0))  # fmt: skip
+    out.append(_target("start-up wall s (pdr smooth --help)",
+                       cli["help"][0].median_s if cli["help"] else None, "<= 2",
+                       lambda v: v <= 2.0))  # fmt: skip
+    out.append(_target("whole pdr smooth / pdr smooth --method ekf (wall)",
+                       whole / cli["ekf"][0].median_s if whole and cli["ekf"] else None,
+                       "report", lambda v: True))  # fmt: skip
     sm = find("smoother", "lm")
-    out.append(_target("smoother wall s to convergence (acceptance walk)",
-                       sm[0].median_s if sm else None, "<= 14", lambda v: v <= 14.0))  # fmt: skip
+    out.append(_target("LM + marginals wall s (acceptance walk)",
+                       sm[0].median_s if sm else None, "<= 5", lambda v: v <= 5.0))  # fmt: skip
+    out.append(_target("LM wall s per iteration (acceptance walk)",
+                       sm[0].detail["per_iteration_s"]["total"] if sm else None, "<= 1",
+                       lambda v: v <= 1.0))  # fmt: skip
     sc = find("scaling", "lm")
     exp = (scaling_exponent([r.n_nodes for r in sc], [r.cpu_median_s for r in sc])
            if len(sc) >= 2 else None)  # fmt: skip
@@ -622,6 +710,8 @@ def run(
     if "solve" in sections:
         solve = run_all(quick, threads, device, log)
         results += [Record(**r) for r in solve["results"]]
+    if "cli" in sections:
+        add(case_cli(plan))
     if "smoother" in sections:
         add(_in_child(case_smoother, (plan,), threads))
     if "baselines" in sections:
@@ -667,7 +757,7 @@ def format_line(r: Record) -> str:
         per = ", ".join(f"{k} {v:.3f}" for k, v in d["per_iteration_s"].items())
         line += (f"\n    {d['iterations']} iterations ({d['status']}, {d['reason']}), "
                  f"per iteration: {per} s; uncertainty {d['timings_s']['uncertainty']:.2f} s; "
-                 f"EKF start {d['ekf_start_s']:.2f} s")  # fmt: skip
+                 f"initial guess {d['start_s']:.2f} s (EKF {d['ekf_start_s']:.2f} s)")  # fmt: skip
     elif r.group == "sparse_gn" and r.solver == "superlu":
         line += (
             f"\n    superlu/blocktri per solve: cpu {d['ratio_cpu']:.1f}×, wall "
@@ -680,25 +770,14 @@ def format_line(r: Record) -> str:
             f"(rel {d['relative_cost_diff']:.1e}); scipy/lm: cpu {d['ratio_cpu']:.1f}×, "
             f"wall {d['ratio_wall']:.1f}×; nfev {d['nfev']}, njev {d['njev']}"
         )
+    elif r.group == "cli" and r.solver == "smooth":
+        t = d["report_timings_s"]
+        line += (f"\n    LM {t['total'] - t['uncertainty']:.2f} s, uncertainty "
+                 f"{t['uncertainty']:.2f} s, the rest (start-up, I/O, initial guess) "
+                 f"{d['outside_lm_s']:.2f} s; exit {d['exit_status']}")  # fmt: skip
     elif r.group in ("scaling", "batch"):
         line += f"  iterations {d['iterations']}"
     return line
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--quick``, ``--json FILE``, ``--threads``, ``--only``, ``--device``."""
-    parser.add_argument("--quick", action="store_true", help="a smoke run of about a minute")
-    parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
-    parser.add_argument("--threads", type=int, default=1,
-                        help="torch threads (default 1, as the smoother)")  # fmt: skip
-    parser.add_argument("--only", nargs="+", choices=SECTIONS, metavar="SECTION",
-                        help=f"sections to run, of {', '.join(SECTIONS)} (default: "
-                        f"{', '.join(DEFAULT_SECTIONS)})")  # fmt: skip
-    parser.add_argument(
-        "--device",
-        default="cpu",
-        help="torch device of the solve section (the smoother runs on CPU)",
-    )
 
 
 def main(args: argparse.Namespace) -> int:

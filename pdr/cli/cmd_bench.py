@@ -10,16 +10,18 @@ from __future__ import annotations
 
 import argparse
 
-from pdr.bench import smoother_bench
-
 HELP = "benchmark the smoother (convergence, baselines, scaling, batching, memory, solve, faults)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add ``--quick``, ``--json FILE``, ``--threads``, ``--only`` and ``--device``."""
-    smoother_bench.add_arguments(parser)
+    from pdr.bench import add_arguments as bench_arguments
+
+    bench_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark; prints one line per case and the targets."""
+    from pdr.bench import smoother_bench
+
     return smoother_bench.main(args)

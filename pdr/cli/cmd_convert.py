@@ -2,7 +2,8 @@
 
 SOURCE is ``csv`` (a CSV/TSV export; a vendor layout is detected from the header), ``xsens``,
 ``xio``, ``microstrain`` (that vendor's export) or ``pyshoe`` (a pyshoe processed trial .mat).
-The import policy is ``docs/walk-format.md``, "Importing a CSV export".
+The import policy is ``docs/walk-format.md``, "Importing a CSV export". The readers (pandas,
+scipy for pyshoe) are imported where used, so that ``pdr --help`` starts fast.
 """
 
 from __future__ import annotations
@@ -13,17 +14,12 @@ from pathlib import Path
 import yaml
 
 from pdr.data.atomic import check_output_dir, refuse_overwriting
-from pdr.data.csv_import import ACC_UNITS, GYR_UNITS
-from pdr.data.io import walk_files, write_walk
-from pdr.data.pyshoe import read_pyshoe_mat
-from pdr.data.vendors import VENDORS, read_export
 from pdr.errors import ConfigError, PdrError
 
 HELP = (
     "convert a recording into a walk directory: a CSV/TSV export (csv, xsens, xio, "
     "microstrain) or a pyshoe .mat"
 )
-SOURCES = ("csv", *VENDORS, "pyshoe")
 # The options of the CSV readers, with their defaults (pyshoe takes none of them).
 _CSV_OPTIONS = {"array": None, "map": None, "gyro_unit": None, "acc_unit": None,
                 "time_unit": None, "rate": None, "sort": False, "left_handed": None}  # fmt: skip
@@ -31,9 +27,12 @@ _CSV_OPTIONS = {"array": None, "map": None, "gyro_unit": None, "acc_unit": None,
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add SOURCE, FILE, OUT_DIR and the import options."""
+    from pdr.data.csv_import import ACC_UNITS, GYR_UNITS
+    from pdr.data.vendors import VENDORS
+
     parser.add_argument(
         "source",
-        choices=SOURCES,
+        choices=("csv", *VENDORS, "pyshoe"),
         help="csv = a CSV/TSV export of one IMU (columns found from the header; a vendor "
         "layout where the header is one), xsens = Xsens MT Manager text/CSV, xio = x-io NGIMU "
         "/ x-IMU CSV, microstrain = MicroStrain SensorConnect CSV, pyshoe = a University of "
@@ -107,6 +106,9 @@ def _mapping(items: list[str] | None) -> tuple[dict[str, str], list[Path]]:
 
 def run(args: argparse.Namespace) -> int:
     """Read the recording and write it as a walk."""
+    from pdr.data.io import walk_files, write_walk
+    from pdr.data.vendors import read_export
+
     inputs = [Path(args.file)]
     if args.source == "pyshoe":
         given = [f"--{k.replace('_', '-')}" for k, v in _CSV_OPTIONS.items() if
@@ -120,6 +122,8 @@ def run(args: argparse.Namespace) -> int:
     check_output_dir(args.out)
     refuse_overwriting(walk_files(args.out), inputs)
     if args.source == "pyshoe":
+        from pdr.data.pyshoe import read_pyshoe_mat  # scipy
+
         walk = read_pyshoe_mat(args.file)
     else:
         walk = read_export(

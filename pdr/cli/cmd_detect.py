@@ -6,9 +6,7 @@ import argparse
 import warnings
 from pathlib import Path
 
-from pdr.data import read_walk, write_stance
 from pdr.data.atomic import check_output_file, refuse_overwriting
-from pdr.data.io import walk_files
 from pdr.detect.classical import WINDOW_MODES
 from pdr.detect.postprocess import chain, close_gaps, min_stance
 from pdr.detect.registry import DETECTORS, detect_stance
@@ -54,6 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``pdr detect``."""
+    from pdr.data.io import read_walk, walk_files
+    from pdr.data.results import write_stance
+
     for name in ("min_stance", "close_gaps"):
         value = getattr(args, name)
         if value is not None and not value >= 0:

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 
-from pdr.data import read_trajectory, read_walk
 from pdr.data.atomic import (
     MANIFEST,
     check_output_dir,
@@ -16,14 +15,12 @@ from pdr.data.atomic import (
     refuse_overwriting,
     write_text_atomic,
 )
-from pdr.data.io import walk_files
-from pdr.data.results import T_TOL
 from pdr.data.trajectory import Trajectory
 from pdr.data.walk import Walk
 from pdr.errors import PdrError
-from pdr.metrics import ALIGNMENTS, evaluate
 
 HELP = "compare DIR/trajectory.csv with the walk's reference: print metrics, write metrics.json"
+ALIGNMENTS = ("se2", "se3")  # pdr.metrics.ALIGNMENTS, here without importing torch
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -56,6 +53,8 @@ def check_outputs(walk_dir: str, out_dir: str, names: tuple[str, ...]) -> None:
     Refused: outputs that cannot be written or that are inputs, and an estimate whose files do
     not match their ``manifest.json`` (an interrupted ``pdr smooth``).
     """
+    from pdr.data.io import walk_files
+
     out = Path(out_dir)
     check_output_dir(out)
     refuse_overwriting([out / n for n in names], [*walk_files(walk_dir), out / "trajectory.csv"])
@@ -65,6 +64,9 @@ def check_outputs(walk_dir: str, out_dir: str, names: tuple[str, ...]) -> None:
 
 def load_estimate(walk_dir: str, out_dir: str) -> tuple[Walk, Trajectory]:
     """The walk and ``out_dir/trajectory.csv``, checked to have the same samples."""
+    from pdr.data.io import read_walk
+    from pdr.data.results import T_TOL, read_trajectory
+
     walk = read_walk(walk_dir)
     path = Path(out_dir) / "trajectory.csv"
     traj = read_trajectory(path)
@@ -87,6 +89,8 @@ def _fmt(value) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Evaluate, print one ``key: value`` line per metric, write ``DIR/metrics.json``."""
+    from pdr.metrics import evaluate
+
     if not args.max_time_offset >= 0:
         raise PdrError(f"--max-time-offset must be >= 0 s, got {args.max_time_offset}")
     check_outputs(args.walk, args.dir, ("metrics.json",))

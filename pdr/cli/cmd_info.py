@@ -15,7 +15,6 @@ import warnings
 
 import numpy as np
 
-from pdr.data.io import read_walk, walk_source, walk_to_frame
 from pdr.data.validate import GAP_FACTOR, JITTER_FRACTION
 from pdr.data.walk import Walk
 from pdr.detect.registry import detect_stance
@@ -110,6 +109,8 @@ def summarize(walk: Walk, path: str, detect: bool = True) -> dict:
         path: its table file, for the summary.
         detect: run the shipped learned detector (``detected_stance``; |acc| at its stance).
     """
+    from pdr.data.io import walk_to_frame
+
     dt = np.diff(walk.t)
     ref = walk.ref_p
     nan = walk_to_frame(walk).isna().sum()
@@ -334,6 +335,8 @@ def _screen_lines(s: dict) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     """Read (and so validate) the walk, print its summary."""
+    from pdr.data.io import read_walk, walk_source
+
     walk = read_walk(args.walk)
     s = summarize(walk, str(walk_source(args.walk)), detect=not args.no_detect)
     s["next"] = f"pdr run {shlex.quote(args.walk)} --out DIR"

@@ -6,7 +6,6 @@ import argparse
 import warnings
 
 from pdr.cli.cmd_evaluate import add_align_argument, check_outputs, load_estimate
-from pdr.plots import plot_all
 
 FIGURES = ("trajectory.png", "errors.png", "biases.png")  # what plot_all may write
 HELP = "plot DIR/trajectory.csv vs the walk's reference: trajectory, errors, biases (PNG in DIR)"
@@ -21,6 +20,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Write ``trajectory.png``, ``errors.png`` and ``biases.png`` where they apply; print paths."""
+    from pdr.plots import plot_all  # torch, and matplotlib when plotting
+
     check_outputs(args.walk, args.dir, FIGURES)
     walk, traj = load_estimate(args.walk, args.dir)
     paths = plot_all(walk, traj, args.dir, args.align)

@@ -20,14 +20,10 @@ import warnings
 from pathlib import Path
 
 from pdr.config import load_config
-from pdr.data import read_trajectory, read_walk
 from pdr.data.atomic import MANIFEST, check_output_dir, refuse_overwriting
-from pdr.data.io import walk_files
 from pdr.detect.registry import DETECTORS, is_learned
 from pdr.errors import PdrError
-from pdr.metrics import evaluate
 from pdr.resources import config_path
-from pdr.smooth.config import SmootherConfig
 
 HELP = "the whole job on one walk: detect stance, smooth, plot, evaluate where it has a reference"
 FIGURES = ("trajectory.png", "errors.png", "biases.png")  # what pdr plot may write
@@ -164,6 +160,8 @@ def can_plot() -> bool:
 
 def _check(args: argparse.Namespace) -> None:
     """Refuse bad options and outputs that would replace an input, before any work."""
+    from pdr.data.io import walk_files
+
     if args.max_iter is not None and args.max_iter < 0:
         raise PdrError(f"--max-iter must be >= 0, got {args.max_iter}")
     if args.stance is not None and args.stance != "labels" and not args.stance.endswith(".csv"):
@@ -183,6 +181,9 @@ def _check(args: argparse.Namespace) -> None:
 
 def _summary(walk, out: Path, detector: str | None, evaluated: bool) -> list[tuple[str, str]]:
     """The summary: duration, distance, stance, convergence, errors (where evaluated)."""
+    from pdr.data.results import read_trajectory
+    from pdr.metrics import evaluate
+
     report = json.loads((out / "report.json").read_text())
     if evaluated:
         metrics = json.loads((out / "metrics.json").read_text())
@@ -208,6 +209,9 @@ def _summary(walk, out: Path, detector: str | None, evaluated: bool) -> list[tup
 
 def run(args: argparse.Namespace) -> int:
     """Run ``pdr run``: check, read the walk, run the stages, print the summary."""
+    from pdr.data.io import read_walk
+    from pdr.smooth.config import SmootherConfig
+
     _check(args)
     cfg = load_config(SmootherConfig, args.config or config_path("smoother", "default.yaml"))
     with warnings.catch_warnings():

@@ -1,4 +1,8 @@
-"""``pdr simulate --preset P --out DIR``: write a simulated foot-mounted IMU-array walk."""
+"""``pdr simulate --preset P --out DIR``: write a simulated foot-mounted IMU-array walk.
+
+The simulator (torch) is imported in :func:`run`; the choices below are its names, kept here so
+that ``pdr simulate --help`` starts fast (``tests/integration/test_cli_startup.py`` checks them).
+"""
 
 from __future__ import annotations
 
@@ -7,16 +11,13 @@ from pathlib import Path
 
 import numpy as np
 
-from pdr.data.array import load_array
 from pdr.data.atomic import check_output_dir, refuse_overwriting
-from pdr.data.io import walk_files, write_walk
 from pdr.errors import PdrError
-from pdr.sim.gait import SPEEDS
-from pdr.sim.paths import PATHS
-from pdr.sim.presets import default_biases, simulate_preset
-from pdr.sim.sensors import BIAS_PRESETS, SensorConfig
 
 HELP = "simulate a foot-mounted IMU-array walk (exact reference, stance labels, true biases)"
+PATHS = ("rectangle", "straight", "figure8", "random", "stairs")  # pdr.sim.paths.PATHS
+SPEEDS = ("slow", "normal", "fast", "run")  # pdr.sim.gait.SPEEDS
+BIASES = ("paper-like", "calibrated", "none")  # pdr.sim.sensors.BIAS_PRESETS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -24,7 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", required=True, choices=PATHS, help="the path walked")
     parser.add_argument(
         "--biases",
-        choices=tuple(BIAS_PRESETS),
+        choices=BIASES,
         help="sensor bias preset (default: paper-like for rectangle, else calibrated)",
     )
     parser.add_argument("--speed", choices=SPEEDS, default="normal", help="gait speed")
@@ -74,6 +75,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Simulate the walk, write it to ``--out`` and print a one-line summary."""
+    from pdr.data.array import load_array
+    from pdr.data.io import walk_files, write_walk
+    from pdr.sim.presets import default_biases, simulate_preset
+    from pdr.sim.sensors import SensorConfig
+
     check_output_dir(args.out)
     refuse_overwriting(walk_files(args.out), [p for p in [Path(args.array)] if p.is_file()])
     try:

@@ -4,6 +4,9 @@ One walk: ``DIR/trajectory.csv`` + ``DIR/report.json`` (one unit with ``DIR/mani
 :func:`pdr.data.atomic.write_unit`). A folder of walks or several walks: batched, resumable,
 optionally sharded over processes/GPUs/nodes (:mod:`pdr.scaleout`), one sub-folder per walk
 plus ``DIR/summary.csv``. Exit status 3 where a walk did not converge (``docs/cli.md``).
+
+torch, pandas and the smoother are imported in :func:`run`, so ``pdr smooth --help`` starts
+fast; lightning (many walks over processes) and onnxruntime (a learned detector) only where used.
 """
 
 from __future__ import annotations
@@ -12,20 +15,17 @@ import argparse
 import dataclasses
 import sys
 from pathlib import Path
-
-import torch
+from typing import TYPE_CHECKING
 
 from pdr.config import load_config
-from pdr.data import read_walk
 from pdr.data.atomic import MANIFEST, check_output_dir, refuse_overwriting
-from pdr.data.io import walk_files
 from pdr.detect.registry import DETECTORS
 from pdr.errors import PdrError
-from pdr.pipeline import smooth_walk
 from pdr.resources import config_path
-from pdr.scaleout import FINISHED, SUMMARY_FILE, clean_leftovers, is_walk_dir, smooth_many
-from pdr.smooth.config import SmootherConfig
-from pdr.smooth.solver import IterationInfo
+
+if TYPE_CHECKING:
+    from pdr.smooth.config import SmootherConfig
+    from pdr.smooth.solver import IterationInfo
 
 HELP = "smooth walks (MAP smoother with bias estimation): trajectory.csv + report.json per walk"
 
@@ -77,6 +77,8 @@ def _progress(info: IterationInfo) -> None:
 
 
 def _config(args: argparse.Namespace) -> SmootherConfig:
+    from pdr.smooth.config import SmootherConfig
+
     cfg = load_config(SmootherConfig, args.config or config_path("smoother", "default.yaml"))
     if args.max_iter is None:
         return cfg
@@ -88,6 +90,8 @@ def _config(args: argparse.Namespace) -> SmootherConfig:
 
 
 def _run_many(args: argparse.Namespace, cfg: SmootherConfig) -> int:
+    from pdr.scaleout import SUMMARY_FILE, smooth_many
+
     if args.method == "ekf":
         raise PdrError("--method ekf takes one walk at a time")
     if args.batch_size < 1:
@@ -107,6 +111,8 @@ def exit_status(rows: list[dict], where: Path) -> int:
     0: every walk converged; 3: some walks smoothed, but a walk did not converge or is in
     error; 2: no walk could be smoothed at all.
     """
+    from pdr.scaleout import FINISHED
+
     bad = [r for r in rows if r["status"] != "converged"]
     if not bad:
         return 0
@@ -123,6 +129,8 @@ def exit_status(rows: list[dict], where: Path) -> int:
 
 def _inputs(args: argparse.Namespace) -> list[Path]:
     """The files a single-walk ``pdr smooth`` reads."""
+    from pdr.data.io import walk_files
+
     files = walk_files(args.walk[0])
     for path in (args.stance, args.config):
         if path is not None and Path(path).is_file():
@@ -132,6 +140,12 @@ def _inputs(args: argparse.Namespace) -> list[Path]:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``pdr smooth``."""
+    import torch
+
+    from pdr.data.io import read_walk
+    from pdr.pipeline import smooth_walk
+    from pdr.scaleout import clean_leftovers, is_walk_dir
+
     cfg = _config(args)
     if args.device == "cuda" and not torch.cuda.is_available():
         raise PdrError("--device cuda: no CUDA device is available")

@@ -31,8 +31,12 @@ EPILOG = (
 )
 
 
-def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    """The argument parser with every subcommand, or with just ``only`` (a faster start)."""
+def build_parser(only: str | None = None, arguments: bool = True) -> argparse.ArgumentParser:
+    """The argument parser with every subcommand, or with just ``only`` (a faster start).
+
+    ``arguments=False`` leaves the subcommands' own options out (enough for ``pdr --help``,
+    which then imports no subcommand's dependencies).
+    """
     parser = argparse.ArgumentParser(
         prog="pdr",
         description="Pedestrian dead reckoning for foot-mounted IMU arrays.",
@@ -42,7 +46,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     for name in [only] if only else _subcommand_names():
         mod = importlib.import_module(f"pdr.cli.cmd_{name}")
         p = sub.add_parser(name, help=mod.HELP, description=mod.HELP, epilog=EPILOG)
-        mod.add_arguments(p)
+        if arguments:
+            mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
     return parser
 
@@ -56,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     first = next((a for a in argv if not a.startswith("-")), None)
     only = first if first in _subcommand_names() else None
-    args = build_parser(only).parse_args(argv)
+    args = build_parser(only, arguments=only is not None).parse_args(argv)
     with warnings.catch_warnings():
         warnings.showwarning = _show_warning
         try:

@@ -3,39 +3,45 @@
 The in-memory :class:`Walk`, the walk format (``docs/walk-format.md``) and its validation,
 crop/resample, the CSV and vendor-export importers, the public-dataset loaders, and the
 estimator result files.
+
+The names below are loaded on first use, so that importing a light submodule (e.g.
+:mod:`pdr.data.atomic`) does not import pandas and scipy; ``crop`` and ``resample`` (numpy
+only) are imported at once, so that ``pdr.data.resample`` stays the function, not its module.
 """
 
-from pdr.data.array import load_array, read_array, write_array
-from pdr.data.csv_import import import_csv
-from pdr.data.io import read_walk, walk_columns, write_walk
-from pdr.data.pyshoe import read_pyshoe_mat
-from pdr.data.resample import crop, resample
-from pdr.data.results import read_stance, read_trajectory, write_stance, write_trajectory
-from pdr.data.trajectory import Trajectory
-from pdr.data.validate import WalkFormatWarning
-from pdr.data.vendors import read_export
-from pdr.data.walk import ArrayGeometry, Walk, WalkBatch, to_batch
+from __future__ import annotations
 
-__all__ = [
-    "ArrayGeometry",
-    "Trajectory",
-    "Walk",
-    "WalkBatch",
-    "WalkFormatWarning",
-    "crop",
-    "import_csv",
-    "load_array",
-    "read_array",
-    "read_export",
-    "read_pyshoe_mat",
-    "read_stance",
-    "read_trajectory",
-    "read_walk",
-    "resample",
-    "to_batch",
-    "walk_columns",
-    "write_array",
-    "write_stance",
-    "write_trajectory",
-    "write_walk",
-]
+import importlib
+
+from pdr.data.resample import crop, resample
+
+# name -> the submodule that defines it
+_WHERE = {
+    "ArrayGeometry": "walk",
+    "Trajectory": "trajectory",
+    "Walk": "walk",
+    "WalkBatch": "walk",
+    "WalkFormatWarning": "validate",
+    "import_csv": "csv_import",
+    "load_array": "array",
+    "read_array": "array",
+    "read_export": "vendors",
+    "read_pyshoe_mat": "pyshoe",
+    "read_stance": "results",
+    "read_trajectory": "results",
+    "read_walk": "io",
+    "to_batch": "walk",
+    "walk_columns": "io",
+    "write_array": "array",
+    "write_stance": "results",
+    "write_trajectory": "results",
+    "write_walk": "io",
+}
+__all__ = ["crop", "resample", *_WHERE]
+
+
+def __getattr__(name: str):
+    """Import the submodule that defines ``name`` on first use (PEP 562)."""
+    if name not in _WHERE:
+        raise AttributeError(f"module 'pdr.data' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"pdr.data.{_WHERE[name]}"), name)

@@ -12,11 +12,14 @@ from __future__ import annotations
 import difflib
 import re
 import warnings
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from pdr.errors import WalkFormatError
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 AXES = ("x", "y", "z")
 REF_P = ("ref_px", "ref_py", "ref_pz")
@@ -185,6 +188,8 @@ def check_values(df: pd.DataFrame, source: str, extras: list[str]) -> None:
             increasing; t in ms, µs or ns; stance not 0/1; a reference quaternion that is not
             unit norm.
     """
+    import pandas as pd  # only here: importing this module (its constants) stays light
+
     if len(df) < 2:
         raise WalkFormatError(source, f"a walk needs at least 2 samples, found {len(df)}")
     for c in df.columns:

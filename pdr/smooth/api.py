@@ -4,10 +4,13 @@
 :func:`smooth` takes a list of :class:`~pdr.data.walk.Walk` and returns one
 :class:`SmoothResult` per walk with a :class:`~pdr.data.trajectory.Trajectory`.
 
-Initial guess: the ZUPT-aided EKF (:func:`pdr.ekf.run_ekf`) with the same stance mask; its
-body-frame biases are mapped into every sensor frame (``b_S,i = R_SB,i b_B``), α_B is the finite
-difference of its ω_B, and the whole guess is shifted and turned about L's z axis so that it
-starts at p = 0 with zero heading (the gauge fixed by the prior).
+Initial guess (``initial`` of the config): ``strapdown`` (default), the strapdown integration
+with tilt from gravity at every stance phase and the velocity de-drifted to zero at every stance
+sample (:func:`pdr.smooth.start.strapdown_start`, no loop over samples), or ``ekf``, the
+ZUPT-aided EKF (:func:`pdr.ekf.run_ekf`) with the same stance mask, its body-frame biases mapped
+into every sensor frame (``b_S,i = R_SB,i b_B``) and α_B the finite difference of its ω_B. Either
+is shifted and turned about L's z axis so that it starts at p = 0 with zero heading (the gauge
+fixed by the prior).
 """
 
 from __future__ import annotations
@@ -31,9 +34,10 @@ from pdr.detect.registry import stance_mask
 from pdr.ekf import run_ekf
 from pdr.errors import PdrError
 from pdr.geometry.quaternion import quat_mul, quat_rotate, quat_yaw, so3_exp
-from pdr.smooth.config import SmootherConfig
+from pdr.smooth.config import InitialGuess, SmootherConfig
 from pdr.smooth.problem import build_problem
 from pdr.smooth.solver import IterationInfo, Status, levenberg_marquardt
+from pdr.smooth.start import strapdown_start
 from pdr.smooth.state import SmootherState
 from pdr.smooth.uncertainty import Marginals, determination, marginals, system_factor
 
@@ -125,14 +129,19 @@ def _sub_batch(batch: WalkBatch, i: int) -> WalkBatch:
     )  # fmt: skip
 
 
-def initial_state(batch: WalkBatch, stance: Tensor, gravity: Tensor) -> SmootherState:
-    """The EKF's estimate as the smoother's initial state (see the module docstring).
+def initial_state(
+    batch: WalkBatch, stance: Tensor, gravity: Tensor, method: InitialGuess = "strapdown"
+) -> SmootherState:
+    """The smoother's initial state, gauge aligned (see the module docstring).
 
     Args:
         batch: the walks.
         stance: ``(B, N)`` bool.
         gravity: ``(B,)`` m/s².
+        method: ``"strapdown"`` or ``"ekf"``.
     """
+    if method == "strapdown":
+        return align_gauge(strapdown_start(batch, stance, gravity))
     g = gravity.tolist()
     if len(set(g)) == 1:
         results = [run_ekf(batch, stance, gravity=g[0])]
@@ -193,8 +202,8 @@ def smooth_batch(
             pseudo-measurements).
         config: settings; None = defaults.
         gravity: ``(B,)`` m/s²; None = ``config.gravity`` for every walk.
-        initial: the initial state; None = the EKF's (:func:`initial_state`). Its first sample's
-            roll and pitch are the orientation prior's reference (heading 0).
+        initial: the initial state; None = :func:`initial_state` of ``config.initial``. Its
+            first sample's roll and pitch are the orientation prior's reference (heading 0).
         callback: called after every LM iteration.
     """
     cfg = config or SmootherConfig()
@@ -227,7 +236,9 @@ def _smooth_batch(
     if gravity is None:
         gravity = torch.full((b,), cfg.gravity, dtype=batch.t.dtype, device=batch.t.device)
     stance = stance.to(batch.t) * batch.mask
-    x0 = initial if initial is not None else initial_state(batch, stance_mask(stance), gravity)
+    x0 = initial
+    if x0 is None:
+        x0 = initial_state(batch, stance_mask(stance), gravity, cfg.initial)
     q_ref = align_gauge(x0).q_lb[:, 0]
     problem = build_problem(batch, stance, gravity, q_ref, cfg)
     res = levenberg_marquardt(problem, x0, cfg.solver, callback)

@@ -31,24 +31,32 @@ substitution is ``xᵢ = Rᵢ⁻¹ (wᵢ - Pᵢᵀ x_{i-1} - Qᵢᵀ x_{i+1})``.
 The sequential method ``"seq"`` is the block Thomas recursion (block Cholesky in the natural
 order): ``R_0ᵀ R_0 = H[0, 0]``, ``E_k = H[k+1, k] R_k⁻¹``,
 ``R_{k+1}ᵀ R_{k+1} = H[k+1, k+1] - E_k E_kᵀ``.
-It has half the work of cyclic reduction but a Python loop over the ``N`` nodes, each step
-batched over the walks only. Measured on a 2-core CPU, one thread, n = 42, N = 2,000 (factor
-and solve, µs per node): B = 1: cr 76, seq 99; B = 4: cr 85, seq 63; B = 32: cr 91, seq 53;
-n = 210: seq 1,430, cr 3,270 at B = 1. So on random systems "seq" is the faster one on CPU from
-about 4 walks per batch or for large n, "cr" for one walk at n = 42; inside the smoother "seq"
-wins for one walk too, and it can factor in place (:func:`choose_method`), so the CPU always gets
-"seq". "cr" is the choice for GPUs (``O(log N)`` sequential depth).
+It has half the work of cyclic reduction but a loop over the ``N`` nodes (and the walks), so it
+calls LAPACK/BLAS (through ``scipy.linalg``, one thread, in place) three times per node:
+on ``n × n`` blocks of this size torch's calls cost two to three times more than the same
+LAPACK calls (42 × 42, one thread, on a 2-core AMD EPYC: Cholesky 15 µs against 11 µs,
+triangular solve 31–38 µs against 9 µs, product 14 µs against 8 µs), and its batched kernels
+reach only about 7 GFLOP/s on them. Measured there (random
+systems, factor and solve, µs per node and walk, one thread, other jobs running): n = 42,
+N = 2,000: B = 1: seq 54, cr 151; B = 4: seq 54, cr 185; B = 32: seq 99, cr 378; n = 210,
+N = 500, B = 1: seq 3,332, cr 10,707. So the CPU gets "seq"; "cr" is the choice for GPUs
+(``O(log N)`` sequential depth, every step one batched kernel), and "seq" runs on the CPU only.
 
 Padded nodes (``H[k, k] = I``, no coupling, ``g_k = 0``) need no mask: they solve to zero.
 """
 
 from __future__ import annotations
 
+import contextlib
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
+import numpy as np
 import torch
+
+from pdr.errors import ConfigError
 
 Tensor = torch.Tensor
 
@@ -346,10 +354,11 @@ def cyclic_reduction_cholesky(
 
 @dataclass(frozen=True)
 class SequentialFactor(BlockTriFactor):
-    """Factor by the block Thomas recursion (see the module docstring).
+    """Factor by the block Thomas recursion (see the module docstring), on the CPU.
 
     Attributes:
-        r: ``(B, N, n, n)`` upper Cholesky factors ``R_k`` of the Schur complements.
+        r: ``(B, N, n, n)`` upper Cholesky factors ``R_k`` of the Schur complements (row-major,
+            zeros below the diagonal).
         e: ``(B, N-1, n, n)`` ``E_k = H[k+1, k] R_k⁻¹``.
 
     """
@@ -358,84 +367,160 @@ class SequentialFactor(BlockTriFactor):
     e: Tensor
 
     def _solve(self, g: Tensor) -> Tensor:
-        r, e = self.r, self.e
-        y = torch.empty_like(g)
-        y[:, 0] = _tri(r[:, 0], g[:, 0], transpose=True)
-        for k in range(1, g.shape[1]):
-            y_k = torch.baddbmm(g[:, k], e[:, k - 1], y[:, k - 1], alpha=-1.0)
-            y[:, k] = _tri(r[:, k], y_k, transpose=True)
-        x = torch.empty_like(g)
-        x[:, -1] = _tri(r[:, -1], y[:, -1])
-        for k in range(g.shape[1] - 2, -1, -1):
-            x[:, k] = _tri(r[:, k], torch.baddbmm(y[:, k], e[:, k].mT, x[:, k + 1], alpha=-1.0))
-        return x
+        # Row-major (r, n) right-hand sides are column-major (n, r) matrices: no copies per node.
+        blas = _Blas(self.r.dtype)
+        x = g.mT.clone(memory_format=torch.contiguous_format)  # never the caller's memory
+        r, e, xs = self.r.numpy(), self.e.numpy(), x.numpy()
+        with blas.one_thread():
+            self._substitute(blas, r, e, xs)
+        return x.mT
+
+    def _substitute(self, blas: _Blas, r: np.ndarray, e: np.ndarray, xs: np.ndarray) -> None:
+        """Forward and back substitution in place of the right-hand sides ``xs (B, N, r, n)``."""
+        lo, tr, over = 1, 1, 1  # LAPACK flags, positional (keywords cost a µs per call)
+        for w in np.flatnonzero(self.ok.numpy()):
+            rk, ek, xk = _columns(r[w]), _columns(e[w]), _columns(xs[w])
+            blas.trsm(1.0, rk[0], xk[0], 0, lo, 0, 0, over)
+            for k in range(1, len(rk)):  # y_k = R_k⁻ᵀ (g_k - E_{k-1} y_{k-1})
+                blas.gemm(-1.0, ek[k - 1], xk[k - 1], 1.0, xk[k], tr, 0, over)
+                blas.trsm(1.0, rk[k], xk[k], 0, lo, 0, 0, over)
+            blas.trsm(1.0, rk[-1], xk[-1], 0, lo, tr, 0, over)
+            for k in range(len(rk) - 2, -1, -1):  # x_k = R_k⁻¹ (y_k - E_kᵀ x_{k+1})
+                blas.gemm(-1.0, ek[k], xk[k + 1], 1.0, xk[k], 0, 0, over)
+                blas.trsm(1.0, rk[k], xk[k], 0, lo, tr, 0, over)
+
+    def _takahashi(self, keep: Callable[[int, int, np.ndarray, np.ndarray | None], None]) -> None:
+        """Takahashi's backward recursion, ``keep(walk, k, Σ[k, k], Σ[k+1, k] or None)``.
+
+        With ``M_k = H[k+1, k] S_k⁻¹ = E_k R_k⁻ᵀ``: ``Σ[k+1, k] = -Σ[k+1, k+1] M_k`` and
+        ``Σ[k, k] = R_k⁻¹ (I + E_kᵀ Σ[k+1, k+1] E_k) R_k⁻ᵀ``. Only the walks with ``ok``.
+        """
+        blas = _Blas(self.r.dtype)
+        r, e = self.r.numpy(), self.e.numpy()
+        eye = np.eye(r.shape[-1], dtype=r.dtype, order="F")
+        lo, tr = 1, 1  # LAPACK flags, positional (keywords cost a µs per call)
+        with blas.one_thread():
+            for w in np.flatnonzero(self.ok.numpy()):
+                rk, ek = _columns(r[w]), _columns(e[w])
+                cov = blas.congruence_inverse(rk[-1], eye)
+                keep(w, len(rk) - 1, cov, None)
+                for k in range(len(rk) - 2, -1, -1):
+                    es = blas.gemm(1.0, ek[k], cov)  # E_kᵀ Σ[k+1, k+1]
+                    inner = blas.gemm(1.0, es, ek[k], 1.0, eye, 0, tr)  # I + es E_k
+                    sub = blas.trsm(-1.0, rk[k], es, 0, lo, tr).T  # -(R_k⁻¹ es)ᵀ = Σ[k+1, k]
+                    cov = blas.congruence_inverse(rk[k], 0.5 * (inner + inner.T))
+                    keep(w, k, cov, sub)
 
     def _inverse_blocks(self) -> tuple[Tensor, Tensor]:
-        # Takahashi's backward recursion with M_k = H[k+1, k] S_k⁻¹ = E_k R_k⁻ᵀ:
-        # Σ[k+1, k] = -Σ[k+1, k+1] M_k, Σ[k, k] = R_k⁻¹ (I + E_kᵀ Σ[k+1, k+1] E_k) R_k⁻ᵀ.
-        r, e = self.r, self.e
-        eye = torch.eye(r.shape[-1], dtype=r.dtype, device=r.device)
-        diag = torch.empty_like(r)
-        sub = torch.empty_like(e)
-        diag[:, -1] = _congruence_inverse(r[:, -1], eye)
-        for k in range(r.shape[1] - 2, -1, -1):
-            es = e[:, k].mT @ diag[:, k + 1]
-            sub[:, k] = -_tri(r[:, k], es).mT
-            inner = eye + es @ e[:, k]
-            diag[:, k] = _congruence_inverse(r[:, k], 0.5 * (inner + inner.mT))
+        diag, sub = torch.zeros_like(self.r), torch.zeros_like(self.e)
+        d, s = diag.numpy(), sub.numpy()
+
+        def keep(w: int, k: int, cov: np.ndarray, off: np.ndarray | None) -> None:
+            d[w, k] = cov
+            if off is not None:
+                s[w, k] = off
+
+        self._takahashi(keep)
         return diag, sub
 
     def marginal_variances(self, block: slice) -> tuple[Tensor, Tensor]:
         """See :meth:`BlockTriFactor.marginal_variances`: ``O(N n)`` memory here."""
-        # The diagonal part of _inverse_blocks' recursion: Σ[k, k] needs only Σ[k+1, k+1].
-        r, e = self.r, self.e
-        b, num, n = r.shape[:3]
-        eye = torch.eye(n, dtype=r.dtype, device=r.device)
-        var = r.new_empty(b, num, n)
+        b, num, n = self.r.shape[:3]
         m = len(range(n)[block])
-        part = r.new_empty(b, num, m, m)
-        cov = _congruence_inverse(r[:, -1], eye)
-        var[:, -1], part[:, -1] = cov.diagonal(dim1=-2, dim2=-1), cov[:, block, block]
-        for k in range(num - 2, -1, -1):
-            es = e[:, k].mT @ cov
-            inner = eye + es @ e[:, k]
-            cov = _congruence_inverse(r[:, k], 0.5 * (inner + inner.mT))
-            var[:, k], part[:, k] = cov.diagonal(dim1=-2, dim2=-1), cov[:, block, block]
-        failed = ~self.ok
-        return var.masked_fill_(failed[:, None, None], 0.0), part.masked_fill_(
-            failed[:, None, None, None], 0.0
-        )
+        var = torch.zeros(b, num, n, dtype=self.r.dtype)
+        part = torch.zeros(b, num, m, m, dtype=self.r.dtype)
+        v, p = var.numpy(), part.numpy()
+
+        def keep(w: int, k: int, cov: np.ndarray, off: np.ndarray | None) -> None:
+            v[w, k] = cov.diagonal()
+            p[w, k] = cov[block, block]
+
+        self._takahashi(keep)
+        return var, part
+
+
+def _columns(blocks: np.ndarray) -> list[np.ndarray]:
+    """Each row-major block of ``blocks (m, p, q)`` as its column-major transpose (a view)."""
+    return [x.T for x in blocks]
+
+
+class _Blas:
+    """The LAPACK/BLAS routines of one dtype, on row-major blocks seen as column-major.
+
+    A row-major block ``X`` passed as ``X.T`` is the column-major matrix ``Xᵀ`` in the same
+    memory, so the upper factor ``R`` of a row-major block is LAPACK's lower ``L = Rᵀ`` and
+    ``E`` is LAPACK's ``Eᵀ``: every call works in place, without copies.
+    """
+
+    def __init__(self, dtype: torch.dtype):
+        from scipy.linalg import blas, lapack
+
+        if dtype not in (torch.float32, torch.float64):
+            raise ValueError(f"the sequential factorization needs float32 or float64, not {dtype}")
+        p = "d" if dtype == torch.float64 else "s"
+        self.potrf = getattr(lapack, p + "potrf")
+        self.trsm = getattr(blas, p + "trsm")
+        self.syrk = getattr(blas, p + "syrk")
+        self.gemm = getattr(blas, p + "gemm")
+
+    @staticmethod
+    def one_thread() -> contextlib.AbstractContextManager:
+        """BLAS on one thread: on blocks of this size threads only cost time (5× here, 2 cores).
+
+        Without ``threadpoolctl`` (a source tree run on a bare machine) BLAS keeps its threads.
+        """
+        try:
+            from threadpoolctl import threadpool_limits
+        except ImportError:
+            return contextlib.nullcontext()
+        return threadpool_limits(1, user_api="blas")
+
+    def congruence_inverse(self, lower: np.ndarray, inner: np.ndarray) -> np.ndarray:
+        """``R⁻¹ inner R⁻ᵀ`` for ``lower = Rᵀ`` (column-major), as a column-major array."""
+        left = self.trsm(1.0, lower, inner, 0, 1, 1)  # R⁻¹ inner = L⁻ᵀ inner
+        return self.trsm(1.0, lower, left, 1, 1, 0, 0, 1)  # (·) R⁻ᵀ = (·) L⁻¹, in place
 
 
 def sequential_cholesky(diag: Tensor, sub: Tensor, overwrite: bool = False) -> SequentialFactor:
-    """Factor ``H`` by the block Thomas recursion: a Python loop over nodes, batched over walks.
+    """Factor ``H`` by the block Thomas recursion: LAPACK/BLAS calls per node, on the CPU.
+
+    Each node costs three calls (``potrf``, ``trsm``, ``syrk``) through ``scipy.linalg``: on
+    blocks of this size the per-call cost of LAPACK is a third of torch's (see the module
+    docstring), and the recursion is sequential anyway.
 
     Args:
         diag: ``(B, N, n, n)`` diagonal blocks ``H[k, k]``, symmetric (only the upper triangle
-            is read).
+            is read), on the CPU, float32 or float64.
         sub: ``(B, N-1, n, n)`` sub-diagonal blocks ``H[k+1, k]``.
         overwrite: store ``R_k`` in ``diag`` and ``E_k`` in ``sub`` (no new ``O(N n²)``
-            memory; both inputs are lost).
+            memory; both inputs are lost) where they are contiguous.
 
     Returns:
         The factor.
 
     """
     b, num = _check_shapes(diag, sub)
-    r = diag if overwrite else torch.empty_like(diag)
-    e = sub if overwrite else torch.empty_like(sub)
-    info = torch.empty(b, num, dtype=torch.int32, device=diag.device)
-    schur = diag[:, 0]
-    for k in range(num):  # few operations per step: the per-call overhead dominates at B = 1
-        r_k, info[:, k] = torch.linalg.cholesky_ex(schur, upper=True)
-        r[:, k] = r_k
-        if k + 1 < num:
-            e_k = _right_tri(sub[:, k], r_k)
-            e[:, k] = e_k
-            schur = torch.baddbmm(diag[:, k + 1], e_k, e_k.mT, alpha=-1.0)
-    # As in _cholesky: a failure shows in info or on the diagonal; garbage stays in its walk.
+    if diag.device.type != "cpu":
+        raise ValueError(f"the sequential factorization runs on the CPU, not {diag.device}")
+    blas = _Blas(diag.dtype)
+    inplace = overwrite and diag.is_contiguous() and sub.is_contiguous()
+    r = diag.detach() if inplace else diag.detach().clone(memory_format=torch.contiguous_format)
+    e = sub.detach() if inplace else sub.detach().clone(memory_format=torch.contiguous_format)
+    ok = np.ones(b, dtype=bool)
+    lo, tr, over = 1, 1, 1  # LAPACK flags, positional (keywords cost a µs per call)
+    with blas.one_thread():
+        for w, (rw, ew) in enumerate(zip(r.numpy(), e.numpy(), strict=True)):
+            rk, ek = _columns(rw), _columns(ew)
+            for k in range(num):  # S_k = R_kᵀ R_k, E_k = H[k+1, k] R_k⁻¹, S_k+1 -= E_k E_kᵀ
+                if blas.potrf(rk[k], lo, 1, over)[1] != 0:  # clean=1: zeros below R's diagonal
+                    ok[w] = False  # not positive definite: the rest of the walk is not factored
+                    break
+                if k + 1 < num:
+                    blas.trsm(1.0, rk[k], ek[k], 0, lo, 0, 0, over)
+                    blas.syrk(-1.0, ek[k], 1.0, rk[k + 1], tr, lo, over)
+    # Non-finite input passes potrf unnoticed: as in _cholesky it shows on the diagonal.
     finite = torch.isfinite(r.diagonal(dim1=-2, dim2=-1).sum((-1, -2)))
-    return SequentialFactor((info == 0).all(-1) & finite, r, e)
+    return SequentialFactor(torch.from_numpy(ok) & finite, r, e)
 
 
 Method = Literal["cr", "seq"]
@@ -445,13 +530,12 @@ MethodChoice = Literal["auto", "cr", "seq"]
 def choose_method(choice: MethodChoice, device: torch.device) -> Method:
     """The factorization for ``choice`` on ``device``: ``"cr"`` or ``"seq"`` as given.
 
-    ``"auto"`` is ``"seq"`` on the CPU, whatever the batch size and tangent dimension, and
-    ``"cr"`` on any other device (GPUs: ``O(log N)`` depth). On the CPU, besides the
-    measurements of the module docstring (seq faster from about 4 walks per batch or for large
-    n), inside the smoother (one walk, n = 42, factor and solve, one thread) seq took 197 ms
-    against cr's 212 ms at N = 2,528 and 1.68 s against 1.79 s at N = 20,654, and it can factor
-    in place (no fresh ``2 N n²`` values to allocate and page in at every iteration).
+    ``"auto"`` is ``"seq"`` on the CPU, whatever the batch size and tangent dimension (the
+    module docstring's measurements), and ``"cr"`` on any other device (GPUs: ``O(log N)``
+    depth). ``"seq"`` on another device than the CPU is a :class:`ConfigError`.
     """
+    if choice == "seq" and device.type != "cpu":
+        raise ConfigError(f"solver.linear_solver: seq runs on the CPU; use cr or auto on {device}")
     if choice != "auto":
         return choice
     return "cr" if device.type != "cpu" else "seq"

@@ -16,6 +16,7 @@ RobustTarget = Literal["sensors", "stance", "all"]
 DampingMode = Literal["marquardt", "identity"]
 LinearSolver = Literal["auto", "cr", "seq"]
 TimeStamps = Literal["actual", "regular"]
+InitialGuess = Literal["strapdown", "ekf"]
 
 
 def _check_positive(obj: object) -> None:
@@ -222,11 +223,16 @@ class SmootherConfig:
             (the walk's time stamps) or ``"regular"`` (a steady clock fitted to them,
             :func:`pdr.data.resample.regular_times`: for stamps that carry the host's jitter,
             not the sensor's). Outputs keep the walk's own time stamps.
+        initial: the LM's initial guess (:func:`pdr.smooth.api.initial_state`): ``"strapdown"``
+            (gyro integration, tilt from gravity at every stance phase, velocity de-drifted to
+            zero at every stance sample; :mod:`pdr.smooth.start`) or ``"ekf"`` (the ZUPT-aided
+            EKF, a loop over samples).
     """
 
     gravity: float = 9.81
     weak_ratio: float = 0.1
     time_stamps: TimeStamps = "actual"
+    initial: InitialGuess = "strapdown"
     sensors: SensorNoise = field(default_factory=SensorNoise)
     dynamics: DynamicsNoise = field(default_factory=DynamicsNoise)
     stance: StanceModel = field(default_factory=StanceModel)
@@ -237,3 +243,4 @@ class SmootherConfig:
     def __post_init__(self) -> None:
         _check_positive(self)
         _check_choice("time_stamps", self.time_stamps, ("actual", "regular"))
+        _check_choice("initial", self.initial, ("strapdown", "ekf"))

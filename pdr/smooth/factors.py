@@ -2,9 +2,13 @@
 
 Each function states only its residual ``r`` (measurement or prediction minus model, divided by
 its standard deviation, so that the factor's cost is ½‖r‖²); Jacobians come from ``torch.func``
-in :mod:`pdr.smooth.problem`. Arguments broadcast over leading dimensions (one node, or many):
-vectors ``(..., 3)``, quaternions ``(..., 4)``, rotations ``(..., 3, 3)``, periods ``(...)``.
-A factor touches one node (suffix 0) or two consecutive nodes (0 = t, 1 = t + T).
+in :mod:`pdr.smooth.problem`, except for the hot factors, whose ``*_jacobian`` companion returns
+the same residual and its analytic Jacobian with respect to the tangent perturbations of its
+variables (``x ⊕ δ`` at ``δ = 0``, :mod:`pdr.smooth.state`), checked against ``torch.func`` and
+central differences in tests/unit/smooth/test_analytic_jacobians.py. Arguments broadcast over
+leading dimensions (one node, or many): vectors ``(..., 3)``, quaternions ``(..., 4)``,
+rotations ``(..., 3, 3)``, periods ``(...)``. A factor touches one node (suffix 0) or two
+consecutive nodes (0 = t, 1 = t + T).
 
 Process noise (section IV-D). The paper's discrete dynamics carry noises w^X; here every noise
 is the average over one period T of a continuous-time white noise of density σ_X (unit·√s), so
@@ -27,13 +31,48 @@ from __future__ import annotations
 
 import torch
 
-from pdr.geometry.quaternion import quat_conj, quat_mul, quat_rotate_inverse, so3_log
+from pdr.geometry.quaternion import (
+    quat_conj,
+    quat_mul,
+    quat_rotate_inverse,
+    quat_to_matrix,
+    skew,
+    so3_log,
+)
 
 Tensor = torch.Tensor
 
 
 def _matvec(m: Tensor, v: Tensor) -> Tensor:
     return (m * v[..., None, :]).sum(-1)
+
+
+def _eye(like: Tensor, scale: float | Tensor = 1.0) -> Tensor:
+    """``scale · I₃`` broadcast to ``like``'s leading shape, ``(..., 3, 3)``."""
+    eye = torch.eye(3, dtype=like.dtype, device=like.device)
+    if isinstance(scale, Tensor):
+        return scale[..., None, None] * eye
+    return (scale * eye).expand(*like.shape[:-1], 3, 3)
+
+
+def _inverse_right_jacobian(phi: Tensor) -> Tensor:
+    """Inverse right Jacobian ``J_r⁻¹(φ) = I + ½[φ]× + c(θ)[φ]×²`` of SO(3), θ = ‖φ‖ < π.
+
+    ``Log(Exp(φ) Exp(ε)) ≈ φ + J_r⁻¹(φ) ε``; its transpose is ``J_l⁻¹(φ)``: ``Log(Exp(ε)
+    Exp(φ)) ≈ φ + J_r⁻¹(φ)ᵀ ε``. ``c = 1/θ² - cot(θ/2)/(2θ)``, its series ``1/12 + θ²/720 +
+    θ⁴/30240`` below θ = 0.1.
+    """
+    theta2 = (phi * phi).sum(-1)
+    small = theta2 < 1e-2
+    safe2 = torch.where(small, torch.ones_like(theta2), theta2)
+    theta = torch.sqrt(safe2)
+    c = torch.where(
+        small,
+        1.0 / 12.0 + theta2 / 720.0 + theta2 * theta2 / 30240.0,
+        1.0 / safe2 - 0.5 / (theta * torch.tan(0.5 * theta)),
+    )
+    s = skew(phi)
+    return _eye(phi) + 0.5 * s + c[..., None, None] * s @ s
 
 
 def specific_force_b(
@@ -43,15 +82,30 @@ def specific_force_b(
 
     ``f_B = R_BL (a_L - g_L) + α_B × p_B + ω_B × (ω_B × p_B)``, m/s².
     """
+    return quat_rotate_inverse(q_lb, a_l - g_l) + _lever(omega_b, alpha_b, p_b)
+
+
+def _lever(omega_b: Tensor, alpha_b: Tensor, p_b: Tensor) -> Tensor:
+    """``α_B × p_B + ω_B × (ω_B × p_B)``, m/s²."""
     cross = torch.linalg.cross
     alpha_b, omega_b, p_b = torch.broadcast_tensors(alpha_b, omega_b, p_b)
-    lever = cross(alpha_b, p_b, dim=-1) + cross(omega_b, cross(omega_b, p_b, dim=-1), dim=-1)
-    return quat_rotate_inverse(q_lb, a_l - g_l) + lever
+    return cross(alpha_b, p_b, dim=-1) + cross(omega_b, cross(omega_b, p_b, dim=-1), dim=-1)
 
 
 def gyroscope(omega_b: Tensor, b_g: Tensor, y: Tensor, r_sb: Tensor, sigma: float) -> Tensor:
     """Eq 4: ``(y_g,i - (R_SB,i ω_B + b_g,i)) / σ_g``; y in rad/s in S_i."""
     return (y - (_matvec(r_sb, omega_b) + b_g)) / sigma
+
+
+def gyroscope_jacobian(
+    omega_b: Tensor, b_g: Tensor, y: Tensor, r_sb: Tensor, sigma: float
+) -> tuple[Tensor, Tensor]:
+    """:func:`gyroscope` and its Jacobian ``(..., 3, 6)`` in ``(δω_B, δb_g)``.
+
+    ``[-R_SB, -I] / σ_g``.
+    """
+    r = gyroscope(omega_b, b_g, y, r_sb, sigma)
+    return r, torch.cat((r_sb.expand(*r.shape, 3), _eye(r)), -1) / -sigma
 
 
 def accelerometer(
@@ -69,6 +123,36 @@ def accelerometer(
     """Eqs 6–7: ``(y_a,i - (R_SB,i f_B(p_i) + b_a,i)) / σ_a``, specific force y in S_i (m/s²)."""
     f_b = specific_force_b(a_l, q_lb, omega_b, alpha_b, p_b, g_l)
     return (y - (_matvec(r_sb, f_b) + b_a)) / sigma
+
+
+def accelerometer_jacobian(
+    a_l: Tensor,
+    q_lb: Tensor,
+    omega_b: Tensor,
+    alpha_b: Tensor,
+    b_a: Tensor,
+    y: Tensor,
+    r_sb: Tensor,
+    p_b: Tensor,
+    g_l: Tensor,
+    sigma: float,
+) -> tuple[Tensor, Tensor]:
+    """:func:`accelerometer` and its Jacobian ``(..., 3, 15)`` in ``(δa_L, δθ, δω_B, δα_B, δb_a)``.
+
+    ``-[R_SB ∂f_B, I] / σ_a`` with ``∂f_B/∂a_L = R_BL``, ``∂f_B/∂δθ = [u]×`` (u = R_BL (a_L -
+    g_L), from ``R_BL(q ⊕ δθ) = Exp(-δθ) R_BL``), ``∂f_B/∂ω_B = (ω·p) I + ω pᵀ - 2 p ωᵀ``,
+    ``∂f_B/∂α_B = -[p]×`` (unit ``q_lb``).
+    """
+    u = quat_rotate_inverse(q_lb, a_l - g_l)
+    r = (y - (_matvec(r_sb, u + _lever(omega_b, alpha_b, p_b)) + b_a)) / sigma
+    omega_b, p_b = torch.broadcast_tensors(omega_b, p_b)
+    d_omega = (
+        _eye(p_b, (omega_b * p_b).sum(-1))
+        + omega_b[..., :, None] * p_b[..., None, :]
+        - 2.0 * p_b[..., :, None] * omega_b[..., None, :]
+    )
+    d_f = torch.cat((quat_to_matrix(q_lb).mT, skew(u), d_omega, -skew(p_b)), -1)
+    return r, torch.cat((r_sb @ d_f, _eye(r)), -1) / -sigma
 
 
 def bias_walk(b0: Tensor, b1: Tensor, dt: Tensor, density: float) -> Tensor:
@@ -107,6 +191,23 @@ def orientation_dynamics(
     t = dt[..., None]
     phi = so3_log(quat_mul(quat_conj(q0), q1))
     return (phi - t * omega0 - 0.5 * t * t * alpha0) / (0.5 * density * t**1.5)
+
+
+def orientation_dynamics_jacobian(
+    q0: Tensor, omega0: Tensor, alpha0: Tensor, q1: Tensor, dt: Tensor, density: float
+) -> tuple[Tensor, Tensor]:
+    """:func:`orientation_dynamics` and its Jacobian ``(..., 3, 12)``.
+
+    In ``(δθ_0, δω_0, δα_0, δθ_1)``: ``[-J_r⁻¹(φ)ᵀ, -T I, -T²/2 I, J_r⁻¹(φ)] / s`` with
+    φ = Log(q_0* ⊗ q_1), s = σ_q T^{3/2}/2, from ``Log(Exp(-δθ_0) Exp(φ) Exp(δθ_1))``.
+    """
+    t = dt[..., None]
+    phi = so3_log(quat_mul(quat_conj(q0), q1))
+    scale = 0.5 * density * t**1.5
+    r = (phi - t * omega0 - 0.5 * t * t * alpha0) / scale
+    j_inv = _inverse_right_jacobian(phi)
+    blocks = (-j_inv.mT, _eye(phi, -dt), _eye(phi, -0.5 * dt * dt), j_inv)
+    return r, torch.cat(blocks, -1) / scale[..., None]
 
 
 def angular_rate_dynamics(
@@ -149,6 +250,18 @@ def prior_orientation(q_lb: Tensor, q_ref: Tensor, inv_sigma: Tensor) -> Tensor:
     and x, y the tilt error; ``inv_sigma (3,)``.
     """
     return so3_log(quat_mul(q_lb, quat_conj(q_ref))) * inv_sigma
+
+
+def prior_orientation_jacobian(
+    q_lb: Tensor, q_ref: Tensor, inv_sigma: Tensor
+) -> tuple[Tensor, Tensor]:
+    """:func:`prior_orientation` and its Jacobian ``(..., 3, 3)`` in δθ.
+
+    ``diag(1/σ) J_r⁻¹(φ) R(q_ref)``, from ``q ⊕ δθ ⊗ q_ref* = Exp(φ) Exp(R(q_ref) δθ)``.
+    """
+    phi = so3_log(quat_mul(q_lb, quat_conj(q_ref)))
+    jac = _inverse_right_jacobian(phi) @ quat_to_matrix(q_ref)
+    return phi * inv_sigma, inv_sigma[..., None] * jac
 
 
 def prior_bias(b: Tensor, sigma: float) -> Tensor:

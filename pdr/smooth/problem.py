@@ -1,25 +1,36 @@
-"""The smoothing problem: factors wired to the data, Jacobians by ``torch.func``, assembly.
+"""The smoothing problem: factors wired to the data, Jacobians (analytic, autograd), assembly.
 
 A :class:`Factor` is a residual function of :mod:`pdr.smooth.factors` bound to the variables it
 touches (at node k and/or k+1), its per-node data and per-row weights. Its Jacobian blocks with
 respect to the tangent perturbations of those variables (``x ⊕ δ`` at ``δ = 0``, see
-:mod:`pdr.smooth.state`) come from ``torch.func.jacfwd`` over all rows (nodes × sensors) at once:
-one perturbation δ per variable, broadcast to every row. Rows are independent (row m reads only
-its own node's values), so ∂r_m/∂δ is exactly row m's own Jacobian block; this gives the same
-numbers as ``vmap(jacfwd(...))`` over nodes, without vmap's per-op batching overhead (about 50×
-slower here for ``so3_log``).
-Gauss-Newton blocks are assembled by batched products and ``index_add_``: diagonal blocks
-``(B, N, n, n)``, sub-diagonal blocks ``H[k+1, k]`` ``(B, N-1, n, n)`` and the gradient
-``(B, N, n)``. No dense Jacobian or dense normal matrix exists; a factor's Jacobian only has the
-columns of the variables it touches (a sensor's biases enter only that sensor's rows).
+:mod:`pdr.smooth.state`) come from the factor's analytic ``jacobian`` where it has one (the hot
+factors: gyroscope, accelerometer, orientation dynamics, orientation prior), else from
+reverse-mode autograd over all rows (nodes × sensors) at once (:func:`_autograd_jacobian`): one
+zero perturbation δ per row and variable, one backward pass per residual component. Rows are
+independent (row m reads only its own node's values), so the gradient of a component's sum over
+rows is, row by row, that row's own Jacobian row; no ``vmap`` (its per-op batching overhead was
+about 50× here for ``so3_log``) and no ``torch.func`` (its first call imports ``torch._dynamo``,
+3 s of every run's start-up).
+Gauss-Newton blocks: diagonal blocks ``(B, N, n, n)``, sub-diagonal blocks ``H[k+1, k]``
+``(B, N-1, n, n)`` and the gradient ``(B, N, n)``. No dense Jacobian or dense normal matrix
+exists; a factor's Jacobian only has the columns of the variables it touches, in runs:
+*shared* (adjacent body variables at node k or k+1; every variable of a factor that is not
+per-sensor) and a per-sensor factor's *own* ones (a sensor's b_g or b_a; their 3K tangent
+entries are the K sensors'). Per node, shared × shared is one batched product over the node's
+S·R rows (S = K sensors or 1, R residuals); own × shared is the shared rows scaled by the own
+block's diagonal d (own blocks are diagonal, e.g. ``-I/σ`` for a bias); own × own is ``d ⊙ d'``
+on a diagonal (a row meets only its own sensor's entries). Each lands on a slice of the blocks
+(and ``Jᵀr`` on a slice of the gradient): no index scatter, no n × n product per row. On CPU
+the adds into the large blocks, not the products, are most of the assembly's time.
 
 Row weights multiply residual and Jacobian rows: 0 drops a row (a NaN measurement, a padded
 node, a non-stance sample), √p weights a soft stance pseudo-measurement, and the robust loss
 adds IRLS weights √ρ'(‖r‖²) per residual block (a sensor's reading, or a stance sample's
 pseudo-measurement). Linear factors (constant Jacobian) are differentiated once and their
 Jacobian reused; those with constant weights too (no robust loss on them) have a constant
-``JᵀJ``: it is assembled once and kept compactly (only the entries of the blocks it touches,
-``(B, N, nnz)``), so a later linearization assembles only the nonlinear factors' ``JᵀJ`` and
+``JᵀJ``: the first linearization assembles it into the blocks and keeps their non-zero entries
+compactly (``(B, N, nnz + 1)``, a zero column last); a later one gathers it into every entry of
+the blocks (one pass, which also clears the rest) and adds only the other factors' ``JᵀJ`` and
 every factor's ``Jᵀr``.
 
 Precision: residuals and Jacobians are evaluated in the state's dtype (float32 or float64);
@@ -40,12 +51,14 @@ for a float32 state too):
   the marginals factor the final system in place (``"seq"``) and keep ``n + 9`` values;
 * the constant factors' ``JᵀJ`` (compact, a few hundred to a few thousand values) and the
   cached Jacobians of the linear factors (about ``0.5 K`` KB);
-* transient, one factor at a time: the accelerometer's Jacobian, weighted copy and ``JᵀJ``
-  rows, ``K · (45 + 45 + 225) · 8`` ≈ ``2.5 K`` KB.
+* transient, one factor at a time: the accelerometer's Jacobian, weighted copy and products
+  (own × shared rows, the node's shared × shared block), ``(K · (45 + 45 + 36) + 144) · 8``
+  ≈ ``1 K + 1`` KB.
 
-Peak ≈ ``2 n² · 8 + 3 K`` KB per node with ``"seq"`` (+ ``2 n² · 8`` with ``"cr"``) plus
+Peak ≈ ``2 n² · 8 + 2 K`` KB per node with ``"seq"`` (+ ``2 n² · 8`` with ``"cr"``) plus
 ~0.4 GB of torch and the walk itself. Measured peak RSS of a whole ``smooth`` (``"seq"``, the
-CPU default): K = 4, 20,654 nodes: 1.9 GB; K = 32, 8,557 nodes: 8.2 GB (≈ 0.96 MB per node).
+CPU default; before the assembly by slices, whose transients are smaller): K = 4, 20,654 nodes:
+1.9 GB; K = 32, 8,557 nodes: 8.2 GB (≈ 0.96 MB per node).
 """
 
 from __future__ import annotations
@@ -56,7 +69,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
-from torch.func import jacfwd
 
 from pdr.data.walk import WalkBatch
 from pdr.smooth import factors as F
@@ -90,9 +102,16 @@ class Factor:
             span, S = K for a per-sensor factor, else 1), flattened walk-major.
         weight: ``(M, R)`` row weights (0 drops a row).
         span: ``"node"`` (every node), ``"pair"`` (k, k+1 for k < N-1) or ``"first"`` (node 0).
-        per_sensor: one residual block per sensor (variables b_g, b_a are that sensor's).
+        per_sensor: one residual block per sensor (variables b_g, b_a are that sensor's, its
+            own variables, listed after the others). Its Jacobian in an own variable must be
+            diagonal (3 residuals; e.g. ``-I/σ`` for a bias), which the assembly relies on and
+            :func:`check_jacobians` checks.
         linear: the residual is affine in the tangent perturbation (Jacobian computed once).
         robust: the robust loss applies to its residual blocks.
+        jacobian: optional analytic ``jacobian(*variables, *data) -> (r (M, R), J (M, R, D))``,
+            the residual ``fn`` gives and its Jacobian in the tangent perturbations of
+            ``variables`` (3 columns each, in order); None: autograd (the reference, which
+            :func:`check_jacobians` compares it with).
     """
 
     name: str
@@ -104,6 +123,21 @@ class Factor:
     per_sensor: bool = False
     linear: bool = False
     robust: bool = False
+    jacobian: Callable[..., tuple[Tensor, Tensor]] | None = None
+
+
+@dataclass(frozen=True)
+class _Run:
+    """Jacobian columns ``cols`` of a factor that enter tangent entries ``rows`` of node k + offset.
+
+    Shared: body variables (every variable of a factor that is not per-sensor), the same
+    entries for each of its rows at a node; adjacent ones merged. Own: a sensor's b_g or b_a
+    (3 columns), ``rows`` spans all K sensors', sensor s's at ``rows.start + 3s``.
+    """
+
+    offset: int
+    rows: slice
+    cols: slice
 
 
 @dataclass
@@ -157,11 +191,11 @@ class Problem:
         self.chunk = chunk
         self.timings = {"residuals_jacobians": 0.0, "assembly": 0.0}
         self._jac_cache: dict[int, Tensor] = {}
-        self._index = [self._scatter_index(f) for f in factors]
+        self._layout = [self._runs(f) for f in factors]
         robust_on = robust.loss != "none"
         self._constant = [f.linear and not (f.robust and robust_on) for f in factors]
-        # JᵀJ of the constant factors: {"diag"/"sub": (entries (E,), values (B, N', E))}
-        self._constant_jtj: dict[str, tuple[Tensor, Tensor]] | None = None
+        # JᵀJ of the constant factors, diag and sub: (index (n²,), values (B, N', E + 1))
+        self._constant_jtj: list[tuple[Tensor, Tensor]] | None = None
 
     # ---- evaluation -------------------------------------------------------------------------
 
@@ -228,35 +262,31 @@ class Problem:
         values = self._values(f, state)
         if i in self._jac_cache:
             return f.fn(*values, *f.data), self._jac_cache[i]
-        r, jac = self._autograd_jacobian(f, values)
+        r, jac = self._rows_jacobian(f, values, analytic=True)
         if f.linear:
             self._jac_cache[i] = jac
         return r, jac
 
-    def _autograd_jacobian(self, f: Factor, values: list[Tensor]) -> tuple[Tensor, Tensor]:
-        """Residual ``(M, R)`` and ``torch.func`` Jacobian ``(M, R, D)`` of ``f`` (no cache).
+    def _rows_jacobian(
+        self, f: Factor, values: list[Tensor], analytic: bool
+    ) -> tuple[Tensor, Tensor]:
+        """Residual ``(M, R)`` and Jacobian ``(M, R, D)`` of ``f`` (no cache), by ``chunk`` rows.
 
         ``values`` are its variables' rows (:meth:`_values`); the Jacobian is with respect to the
-        tangent perturbation of each variable.
+        tangent perturbation of each variable: ``f.jacobian`` where ``analytic`` and ``f`` has
+        one, else :func:`_autograd_jacobian`.
         """
-        names = [ref.name for ref in f.variables]
-
-        def perturbed(deltas, vals, data):
-            moved = (perturb(n, v, d) for n, v, d in zip(names, vals, deltas, strict=True))
-            r = f.fn(*moved, *data)
-            return r, r
-
-        jac_fn = jacfwd(perturbed, argnums=0, has_aux=True)
-        zeros = tuple(values[0].new_zeros(3) for _ in names)
+        if analytic and f.jacobian is not None:
+            jac_fn = f.jacobian
+        else:
+            jac_fn = functools.partial(_autograd_jacobian, f)
         rs, js = [], []
         m = values[0].shape[0]
         for s in range(0, m, self.chunk):
-            vals = tuple(v[s : s + self.chunk] for v in values)
-            data = tuple(d[s : s + self.chunk] for d in f.data)
-            jac, r = jac_fn(zeros, vals, data)
+            r, jac = jac_fn(*(x[s : s + self.chunk] for x in (*values, *f.data)))
             rs.append(r)
-            js.append(torch.cat(jac, dim=-1))
-        return torch.cat(rs), torch.cat(js)
+            js.append(jac)
+        return (rs[0], js[0]) if len(rs) == 1 else (torch.cat(rs), torch.cat(js))
 
     def jacobian_product(
         self, i: int, state: SmootherState, vectors: Tensor
@@ -268,92 +298,134 @@ class Problem:
         :meth:`linearize`). Row weights do not enter.
         """
         f = self.factors[i]
-        m = self._span_nodes(f)
-        idx = self._index[i]
+        m, s = self._span_nodes(f), self._sensors(f)
         r, jac = (x.to(vectors.dtype) for x in self._jacobian(i, f, state))
-        cols = vectors.new_zeros(
-            self.batch, m, jac.shape[-1] * (self.n_sensors if f.per_sensor else 1)
-        )
-        for part, start in (("g0", 0), ("g1", 1)):
-            if part in idx:
-                pos, tgt = idx[part]
-                values = vectors[:, start : start + m][..., tgt]
-                if pos is None:
-                    cols = values
-                else:
-                    cols[..., pos] = values
+        cols = vectors.new_empty(self.batch, m, s, jac.shape[-1])
+        shared, own = self._layout[i]
+        for run in shared:
+            cols[..., run.cols] = vectors[:, run.offset : run.offset + m, None, run.rows]
+        for run in own:
+            cols[..., run.cols] = vectors[:, run.offset : run.offset + m, run.rows].unflatten(
+                -1, (s, 3)
+            )
         return r, torch.einsum("mrd,md->mr", jac, cols.reshape(-1, jac.shape[-1]))
 
     # ---- assembly ---------------------------------------------------------------------------
 
-    def _scatter_index(self, f: Factor) -> dict[str, tuple[Tensor, Tensor]]:
-        """Gather positions and flat target indices of JᵀJ and Jᵀr entries for ``f``.
+    def _sensors(self, f: Factor) -> int:
+        """Rows of ``f`` per node: K for a per-sensor factor, else 1."""
+        return self.n_sensors if f.per_sensor else 1
 
-        Returns ``{part: (positions, targets)}`` (positions None: every entry, in order) for
-        parts ``"d0"`` (diagonal block of node k), ``"d1"`` (of node k+1), ``"s"`` (block
-        H[k+1, k]), ``"g0"``, ``"g1"`` (gradient).
+    def _runs(self, f: Factor) -> tuple[list[_Run], list[_Run]]:
+        """``f``'s Jacobian columns as shared runs (merged where adjacent) and own runs."""
+        shared: list[_Run] = []
+        own: list[_Run] = []
+        for j, ref in enumerate(f.variables):
+            t, c = tangent_index(ref.name, self.n_sensors), 3 * j
+            if f.per_sensor and ref.name in SENSOR_VARIABLES:
+                if f.weight.shape[-1] != 3:
+                    raise ValueError(f"per-sensor factor {f.name}: 3 residuals per sensor")
+                own.append(_Run(ref.offset, slice(t, t + 3 * self.n_sensors), slice(c, c + 3)))
+                continue
+            if own:
+                raise ValueError(f"per-sensor factor {f.name}: list its sensor variables last")
+            last = shared[-1] if shared else None
+            if last and last.offset == ref.offset and last.rows.stop == t:
+                rows, cols = slice(last.rows.start, t + 3), slice(last.cols.start, c + 3)
+                shared[-1] = _Run(ref.offset, rows, cols)
+            else:
+                shared.append(_Run(ref.offset, slice(t, t + 3), slice(c, c + 3)))
+        return shared, own
+
+    @staticmethod
+    def _block(diag: Tensor, sub: Tensor, a: int, b: int, m: int) -> Tensor | None:
+        """Blocks ``H[k + a, k + b]`` for ``k < m`` (a view), None for (0, 1): not stored."""
+        if a == b:
+            return diag[:, a : a + m]
+        return sub[:, :m] if (a, b) == (1, 0) else None
+
+    def _assemble(
+        self,
+        i: int,
+        jw: Tensor,
+        rw: Tensor | None,
+        diag: Tensor | None,
+        sub: Tensor | None,
+        grad: Tensor | None,
+    ) -> None:
+        """Add factor ``i``'s ``JᵀJ`` into ``diag``, ``sub`` and its ``Jᵀr`` into ``grad``.
+
+        Args:
+            i: the factor.
+            jw: ``(M, R, D)`` its weighted Jacobian rows ``W J``.
+            rw: ``(M, R)`` its weighted residual rows ``W r``, read for ``grad`` only (without
+                ``diag``, ``J`` and ``W² r`` give the same ``Jᵀr``).
+            diag: ``(B, N, n, n)`` diagonal blocks; None: no ``JᵀJ``.
+            sub: ``(B, N-1, n, n)`` blocks ``H[k+1, k]`` (None with ``diag``).
+            grad: ``(B, N, n)``; None: no ``Jᵀr``.
+
+        Shared × shared: one product per node over its S·R rows; own × shared: the rows
+        scaled by the own block's diagonal ``d``; own × own: ``d ⊙ d'`` on a diagonal (a row
+        meets only its own sensor). Each block lands on a slice of the system (module docstring).
         """
-        n, k = self.n, self.n_sensors
-        sensors = range(k) if f.per_sensor else range(1)
+        f = self.factors[i]
+        b, m, s = self.batch, self._span_nodes(f), self._sensors(f)
+        shared, own = self._layout[i]
+        rows = jw.view(b, m, s, *jw.shape[1:])  # (B, m, S, R, D)
 
-        def columns(s: int) -> list[int]:
-            """Sensor s's Jacobian columns in the tangent vector of nodes (k, k+1)."""
-            return [
-                ref.offset * n + tangent_index(ref.name, k, s) + j
-                for ref in f.variables
-                for j in range(3)
-            ]
+        def add(a: _Run, c: _Run, values: Tensor, diagonal: bool = False) -> None:
+            """``values`` into the blocks H[k + a.offset, k + c.offset], rows a, columns c."""
+            block = self._block(diag, sub, a.offset, c.offset, m)
+            if block is not None:
+                block = block[..., a.rows, c.rows]
+                (block.diagonal(dim1=-2, dim2=-1) if diagonal else block).add_(values)
 
-        cols = torch.tensor([columns(s) for s in sensors])
-        ca, cb = (c.flatten() for c in torch.broadcast_tensors(cols[:, :, None], cols[:, None]))
-        lo_a, lo_b = ca < n, cb < n
-        parts = {
-            "d0": (lo_a & lo_b, ca * n + cb),
-            "d1": (~lo_a & ~lo_b, (ca - n) * n + (cb - n)),
-            "s": (~lo_a & lo_b, (ca - n) * n + cb),
-            "g0": (cols.flatten() < n, cols.flatten()),
-            "g1": (cols.flatten() >= n, cols.flatten() - n),
-        }
-        device = self.mask.device
-        out = {}
-        for name, (sel, tgt) in parts.items():
-            pos = torch.nonzero(sel).flatten()
-            if len(pos):
-                # None: every entry, in order (no gathered copy of the source)
-                every = len(pos) == len(sel) and bool((pos == torch.arange(len(sel))).all())
-                out[name] = (None if every else pos.to(device), tgt[pos].to(device))
-        return out
+        if shared:
+            js = rows[..., : shared[-1].cols.stop]  # (B, m, S, R, Ds)
+            flat = js.reshape(b * m, s * rows.shape[3], -1)
+            if diag is not None:
+                g = torch.bmm(flat.mT, flat).view(b, m, js.shape[-1], -1)
+                for p in shared:
+                    for q in shared:
+                        add(p, q, g[..., p.cols, q.cols])
+            if grad is not None:
+                g = torch.bmm(rw.reshape(b * m, 1, -1), flat).view(b, m, -1)
+                for p in shared:
+                    grad[:, p.offset : p.offset + m, p.rows].add_(g[..., p.cols])
+        for u in own:
+            d = rows[..., u.cols].diagonal(dim1=-2, dim2=-1)  # (B, m, S, 3)
+            if grad is not None:
+                grad[:, u.offset : u.offset + m, u.rows].add_((d * rw.view(d.shape)).flatten(2))
+            if diag is None:
+                continue
+            if shared:
+                x = (d[..., None] * js).flatten(2, 3)  # (B, m, 3S, Ds)
+                for q in shared:
+                    add(u, q, x[..., q.cols])
+                    add(q, u, x[..., q.cols].mT)
+            for v in own:
+                add(u, v, (d * rows[..., v.cols].diagonal(dim1=-2, dim2=-1)).flatten(2), True)
 
-    def _add_jtj(self, i: int, jw: Tensor, diag: Tensor, sub: Tensor) -> None:
-        """Add factor ``i``'s ``JᵀJ`` (weighted Jacobian rows ``jw``) into flat blocks."""
-        m = self._span_nodes(self.factors[i])
-        jtj = torch.einsum("mri,mrj->mij", jw, jw).reshape(self.batch, m, -1)
-        idx = self._index[i]
-        for part, target, start in (("d0", diag, 0), ("d1", diag, 1), ("s", sub, 0)):
-            if part in idx:
-                pos, tgt = idx[part]
-                src = jtj if pos is None else jtj[..., pos]
-                target[:, start : start + m].index_add_(2, tgt, src)
+    def _constant_system(self, state: SmootherState, diag: Tensor, sub: Tensor) -> None:
+        """Set ``diag``, ``sub`` to the constant factors' ``JᵀJ`` (every other entry 0).
 
-    def _zeros_system(self, dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor]:
-        b, num, n = self.batch, self.nodes, self.n
-        diag = torch.zeros(b, num, n * n, dtype=dtype, device=device)
-        return diag, torch.zeros(b, max(num - 1, 0), n * n, dtype=dtype, device=device)
-
-    def _constant_system(self, state: SmootherState) -> dict[str, tuple[Tensor, Tensor]]:
-        """The constant factors' ``JᵀJ``, assembled once, as its non-zero block entries."""
-        if self._constant_jtj is None:
-            diag, sub = self._zeros_system(SYSTEM_DTYPE, state.p_l.device)
-            for i, f in enumerate(self.factors):
-                if self._constant[i]:
-                    _, jac = self._jacobian(i, f, state)
-                    self._add_jtj(i, jac.to(SYSTEM_DTYPE) * f.weight[..., None], diag, sub)
-            out = {}
-            for name, x in (("diag", diag), ("sub", sub)):
-                entries = torch.nonzero((x != 0).flatten(0, 1).any(0)).flatten()
-                out[name] = (entries, x[..., entries])
-            self._constant_jtj = out
-        return self._constant_jtj
+        Assembled at the first call; its non-zero block entries are kept compactly, ``(B, N',
+        E + 1)`` with a zero last column, and later gathered into every entry (one pass over
+        the blocks, no separate zeroing).
+        """
+        blocks = [x.view(*x.shape[:2], self.n * self.n) for x in (diag, sub)]
+        if self._constant_jtj is not None:
+            for x, (index, values) in zip(blocks, self._constant_jtj, strict=True):
+                torch.gather(values, 2, index.expand_as(x), out=x)
+            return
+        for x in blocks:
+            x.zero_()
+        for i, f in enumerate(self.factors):
+            if self._constant[i]:
+                _, jac = self._jacobian(i, f, state)
+                jw = jac.to(SYSTEM_DTYPE) * f.weight[..., None]
+                self._assemble(i, jw, None, diag, sub, None)
+        self._constant_jtj = [_compact(x) for x in blocks]
 
     def linearize(self, state: SmootherState, reuse: Linearization | None = None) -> Linearization:
         """Cost, Gauss-Newton blocks and gradient at ``state``, in float64 (module docstring).
@@ -367,15 +439,13 @@ class Problem:
         b, num, n = self.batch, self.nodes, self.n
         dtype, device = SYSTEM_DTYPE, state.p_l.device
         t0 = time.perf_counter()
-        constant = self._constant_system(state)
         if reuse is not None:
-            diag, sub = reuse.diag.view(b, num, n * n).zero_(), reuse.sub.view(b, -1, n * n).zero_()
+            diag, sub = reuse.diag, reuse.sub
             del reuse
         else:
-            diag, sub = self._zeros_system(dtype, device)
-        for name, target in (("diag", diag), ("sub", sub)):
-            entries, values = constant[name]
-            target.index_copy_(2, entries, values)
+            diag = torch.empty(b, num, n, n, dtype=dtype, device=device)
+            sub = torch.empty(b, max(num - 1, 0), n, n, dtype=dtype, device=device)
+        self._constant_system(state, diag, sub)
         self.timings["assembly"] += time.perf_counter() - t0
         grad = torch.zeros(b, num, n, dtype=dtype, device=device)
         cost = torch.zeros(b, dtype=dtype, device=device)
@@ -385,25 +455,33 @@ class Problem:
             w, rho = self._blocks(f, r)
             cost = cost + 0.5 * rho.reshape(b, -1).sum(-1)
             rw = r * w
-            jw = jac * w[..., None]
             sync(device)
             t1 = time.perf_counter()
-            if not self._constant[i]:
-                self._add_jtj(i, jw, diag, sub)
-            m = self._span_nodes(f)
-            jtr = torch.einsum("mri,mr->mi", jw, rw).reshape(b, m, -1)
-            idx = self._index[i]
-            for part, start in (("g0", 0), ("g1", 1)):
-                if part in idx:
-                    pos, tgt = idx[part]
-                    src = jtr if pos is None else jtr[..., pos]
-                    grad[:, start : start + m].index_add_(2, tgt, src)
+            if self._constant[i]:  # Jᵀr only: (W J)ᵀ (W r) = Jᵀ (W² r)
+                self._assemble(i, jac, rw * w, None, None, grad)
+            else:
+                self._assemble(i, jac * w[..., None], rw, diag, sub, grad)
             sync(device)
             self.timings["residuals_jacobians"] += t1 - t0
             self.timings["assembly"] += time.perf_counter() - t1
-        diag = diag.reshape(b, num, n, n)
         diag[~self.mask] = torch.eye(n, dtype=dtype, device=device)  # padded nodes: H = I
-        return Linearization(cost, diag, sub.reshape(b, -1, n, n), grad)
+        return Linearization(cost, diag, sub, grad)
+
+
+def _compact(x: Tensor) -> tuple[Tensor, Tensor]:
+    """``(index (n²,), values (B, N', E + 1))`` of flat blocks ``x (B, N', n²)``.
+
+    ``values``: the E entries non-zero at some node, then 0; ``index``: each entry's column in
+    ``values`` (E where zero everywhere). Scanned by chunks of nodes (no full-size temporary).
+    """
+    hit = torch.zeros(x.shape[-1], dtype=torch.bool, device=x.device)
+    for s in range(0, x.shape[1], 1024):
+        hit |= (x[:, s : s + 1024] != 0).flatten(0, 1).any(0)
+    entries = torch.nonzero(hit).flatten()
+    index = torch.full_like(hit, len(entries), dtype=torch.long)
+    index[entries] = torch.arange(len(entries), device=x.device)
+    values = torch.cat((x[..., entries], x.new_zeros(*x.shape[:2], 1)), -1)
+    return index, values
 
 
 # ---- wiring the model to a batch ------------------------------------------------------------
@@ -484,7 +562,12 @@ def build_problem(
         )
 
     def dynamics(
-        name: str, fn: Callable, density: float, variables: tuple[VarRef, ...], linear=True
+        name: str,
+        fn: Callable,
+        density: float,
+        variables: tuple[VarRef, ...],
+        linear=True,
+        jacobian: Callable | None = None,
     ) -> Factor:
         """A process model between consecutive nodes (section IV-D), data: the period T."""
         return Factor(
@@ -495,6 +578,7 @@ def build_problem(
             weight=w_pair3,
             span="pair",
             linear=linear,
+            jacobian=jacobian and functools.partial(jacobian, density=density),
         )
 
     def stance_update(
@@ -521,6 +605,7 @@ def build_problem(
         Factor(
             name="gyroscope",
             fn=functools.partial(F.gyroscope, sigma=cfg_s.sigma_gyr),
+            jacobian=functools.partial(F.gyroscope_jacobian, sigma=cfg_s.sigma_gyr),
             variables=(v("omega_b"), v("b_g")),
             data=(rows(gyr, 1), r_sb_rows),
             weight=rows(w_gyr, 1),
@@ -532,6 +617,7 @@ def build_problem(
         Factor(
             name="accelerometer",
             fn=functools.partial(F.accelerometer, sigma=cfg_s.sigma_acc),
+            jacobian=functools.partial(F.accelerometer_jacobian, sigma=cfg_s.sigma_acc),
             variables=(v("a_l"), v("q_lb"), v("omega_b"), v("alpha_b"), v("b_a")),
             data=(rows(acc, 1), r_sb_rows, p_b_rows, g_l_rows),
             weight=rows(w_acc, 1),
@@ -557,6 +643,7 @@ def build_problem(
             cfg_d.density_q,
             (v("q_lb"), v("omega_b"), v("alpha_b"), v("q_lb", 1)),
             linear=False,
+            jacobian=F.orientation_dynamics_jacobian,
         ),
         dynamics(
             "angular_rate",
@@ -629,6 +716,7 @@ def build_problem(
         Factor(
             name="prior_orientation",
             fn=F.prior_orientation,
+            jacobian=F.prior_orientation_jacobian,
             variables=(v("q_lb"),),
             data=(q_ref, inv_att),
             weight=w_first,
@@ -640,16 +728,43 @@ def build_problem(
     return Problem(factors, mask, k, config.robust, config.solver.chunk_nodes)
 
 
+def _autograd_jacobian(f: Factor, *args: Tensor) -> tuple[Tensor, Tensor]:
+    """Residual ``(M, R)`` and Jacobian ``(M, R, D)`` of ``f`` by reverse-mode autograd.
+
+    ``args``: its variables' rows, then its data rows. Every row gets its own zero perturbation
+    δ per variable; rows are independent, so the gradient of the sum over rows of residual
+    component i is, row by row, row i of each row's Jacobian: R backward passes (R ≤ 3 here).
+    Plain ``torch.autograd`` (not ``torch.func``, whose first call imports ``torch._dynamo``:
+    3 s of start-up here).
+    """
+    names = [ref.name for ref in f.variables]
+    values, data = args[: len(names)], args[len(names) :]
+    deltas = [v.new_zeros(v.shape[0], 3, requires_grad=True) for v in values]
+    with torch.enable_grad():
+        moved = [perturb(n, v.detach(), d) for n, v, d in zip(names, values, deltas, strict=True)]
+        r = f.fn(*moved, *data)
+        rows = []
+        for i in range(r.shape[-1]):
+            grads = torch.autograd.grad(r[:, i].sum(), deltas, retain_graph=i + 1 < r.shape[-1],
+                                        allow_unused=True)  # fmt: skip
+            rows.append(torch.cat([torch.zeros_like(d) if g is None else g
+                                   for g, d in zip(grads, deltas, strict=True)], -1))  # fmt: skip
+    return r.detach(), torch.stack(rows, dim=1)
+
+
 # ---- checking a factor's Jacobian -----------------------------------------------------------
 
 
 @dataclass(frozen=True)
 class JacobianCheck:
-    """One factor's ``torch.func`` Jacobian against central differences (:func:`check_jacobians`).
+    """One factor's Jacobians against central differences (:func:`check_jacobians`).
 
     Attributes:
         name: the factor's name.
-        max_error: largest ``|J - J_fd|`` over every row and entry (residual per tangent unit).
+        max_error: largest ``|J - J_fd|`` over every row and entry (residual per tangent unit)
+            of its autograd Jacobian and, where it has one, its analytic Jacobian (whose
+            residual's largest difference from ``fn``'s counts too, and so do the entries of a
+            per-sensor factor's own blocks off their diagonal).
         allowed: ``rtol · max(1, max |J|)``, the largest error that passes.
         ok: both Jacobians finite and ``max_error <= allowed``.
     """
@@ -668,16 +783,19 @@ class JacobianCheck:
 def check_jacobians(
     target: Problem | Factor, state: SmootherState, *, eps: float = 1e-6, rtol: float = 1e-6
 ) -> list[JacobianCheck]:
-    """Compare each factor's ``torch.func`` Jacobian with central differences taken through ⊕.
+    """Compare each factor's Jacobians with central differences taken through ⊕.
 
     Column j of a variable X is ``(r(x ⊕ ε e_j) - r(x ⊕ -ε e_j)) / 2ε``, where ⊕ moves X alone
     (:func:`pdr.smooth.state.perturb`: added to a vector, a right rotation vector for ``q_lb``),
     at every row (node or pair of nodes, and sensor) at once. A new factor must pass it: its
-    residual written in torch ops that ``torch.func.jacfwd`` can trace (no ``.item()``, no
+    residual written in differentiable torch ops (no ``.item()``, no
     numpy, no in-place change of an input), its ``variables`` in ``fn``'s argument order. The
     Jacobian is computed afresh (a linear factor's cached one is neither read nor filled); row
     weights do not enter. ``linear=True`` claims a constant Jacobian, which one state cannot
-    show: check such a factor at two states.
+    show: check such a factor at two states. A factor with an analytic ``jacobian`` has both
+    its Jacobians checked (and its residual against ``fn``'s). In a per-sensor factor, the
+    entries off the diagonal of a sensor's own blocks count as errors (the assembly takes them
+    as 0, :class:`Factor`).
 
     Args:
         target: a :class:`Problem` (each of its factors), or one :class:`Factor` whose data
@@ -717,16 +835,26 @@ def check_jacobians(
         mask = torch.ones(b, num, dtype=torch.bool, device=state.p_l.device)
         target = Problem([target], mask, state.n_sensors, Robust(), SolverOptions().chunk_nodes)
     out = []
-    for f in target.factors:
+    for f, (_, own) in zip(target.factors, target._layout, strict=True):
         values = target._values(f, state)
-        _, jac = target._autograd_jacobian(f, values)
+        r, jac = target._rows_jacobian(f, values, analytic=False)
         fd = _central_differences(f, values, eps)
-        finite = bool(torch.isfinite(jac).all() and torch.isfinite(fd).all())
         if jac.numel() == 0:  # no rows (a pair factor of one-node walks)
             out.append(JacobianCheck(f.name, 0.0, 0.0, True))
             continue
+        jacs = [jac]
+        errors = []
+        if f.jacobian is not None:
+            r_a, jac_a = target._rows_jacobian(f, values, analytic=True)
+            jacs.append(jac_a)
+            errors.append(r_a - r)
+        for j in jacs:
+            errors.append(j - fd)
+            for run in own:  # the assembly takes these entries as 0
+                errors.append(j[..., run.cols] * (1 - torch.eye(3, dtype=j.dtype, device=j.device)))
+        finite = all(bool(torch.isfinite(e).all()) for e in errors)
         allowed = rtol * float(jac.abs().max().clamp(min=1.0))
-        error = float((jac - fd).abs().max())
+        error = max(float(e.abs().max()) for e in errors)
         out.append(JacobianCheck(f.name, error, allowed, finite and error <= allowed))
     return out
 

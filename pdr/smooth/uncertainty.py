@@ -7,7 +7,7 @@ covariances of each node's tangent vector (see :mod:`pdr.smooth.state` for the l
 what the reported std need is kept: the diagonal of every block and its 3 × 3 attitude block.
 
 Heading: ``std_yaw = sqrt(j Σ_θθ jᵀ)`` with ``j = ∂ yaw(q ⊗ exp(δθ)) / ∂δθ`` at δθ = 0 (by
-``torch.func``), i.e. the body-frame attitude covariance mapped through the linearized z-y-x
+autograd), i.e. the body-frame attitude covariance mapped through the linearized z-y-x
 Euler yaw about L's z axis (for a level body, ``j`` is the third row of R_LB).
 """
 
@@ -16,7 +16,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from torch.func import jacfwd, vmap
 
 from pdr.geometry.quaternion import quat_mul, quat_yaw, so3_exp
 from pdr.smooth.blocktri import BlockTriFactor, MethodChoice, blocktri_cholesky, choose_method
@@ -45,13 +44,14 @@ class Marginals:
 
 
 def yaw_jacobian(q_lb: Tensor) -> Tensor:
-    """``(..., 3)`` derivative of the heading of ``q_lb ⊗ exp(δθ)`` w.r.t. δθ at 0."""
-    flat = q_lb.reshape(-1, 4)
+    """``(..., 3)`` derivative of the heading of ``q_lb ⊗ exp(δθ)`` w.r.t. δθ at 0.
 
-    def yaw(d: Tensor, q: Tensor) -> Tensor:
-        return quat_yaw(quat_mul(q, so3_exp(d)))
-
-    j = vmap(jacfwd(yaw), in_dims=(None, 0))(flat.new_zeros(3), flat)
+    One backward pass over every node at once (each heading depends on its own δθ only).
+    """
+    flat = q_lb.detach().reshape(-1, 4)
+    delta = flat.new_zeros(flat.shape[0], 3, requires_grad=True)
+    with torch.enable_grad():
+        (j,) = torch.autograd.grad(quat_yaw(quat_mul(flat, so3_exp(delta))).sum(), delta)
     return j.reshape(*q_lb.shape[:-1], 3)
 
 

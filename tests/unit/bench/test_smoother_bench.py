@@ -8,7 +8,7 @@ import torch
 from pdr.bench import smoother_bench as sb
 from pdr.smooth.api import smooth_batch
 
-TINY = sb.Plan(None, 1.0, 1, 0.5, 1, 1, 0.2, (0.5, 1.0), 1, (2,), 0.5)
+TINY = sb.Plan(None, 1.0, 1, 0.5, 1, 1, 0.2, (0.5, 1.0), 1, (2,), 0.5, 1)
 
 
 @pytest.fixture(autouse=True)
@@ -82,9 +82,11 @@ def test_quick_pieces_produce_the_schema_keys(tmp_path):
     assert set(smoother["per_iteration_s"]) == {
         "residuals_jacobians", "assembly", "linear_solve", "other", "total",
     }  # fmt: skip
-    summary = sb.summarize(records)
-    assert [s["value"] is not None for s in summary] == [True] * 5
-    assert all(isinstance(s["met"], bool) for s in summary)
+    summary = sb.summarize(records)  # no cli records here (their own test): those are None
+    judged = [s for s in summary if "pdr smooth" not in s["name"] and "start-up" not in s["name"]]
+    assert len(judged) == 6 and all(s["value"] is not None for s in judged)
+    assert all(isinstance(s["met"], bool) for s in judged)
+    assert all(s["value"] is None and s["met"] is None for s in summary if s not in judged)
     ls = records[4].detail
     assert abs(ls["relative_cost_diff"]) <= 1e-9
 
@@ -92,3 +94,16 @@ def test_quick_pieces_produce_the_schema_keys(tmp_path):
 def test_scaling_exponent_is_the_log_log_slope():
     n = [1000, 4000, 16000]
     assert sb.scaling_exponent(n, [2e-3 * x**1.25 for x in n]) == pytest.approx(1.25)
+
+
+def test_cli_case_times_each_command_in_a_fresh_process():
+    records = sb.case_cli(dataclasses.replace(TINY, acceptance_s=4.0))  # enough stance phases
+    assert [r.solver for r in records] == ["import_torch", "help", "smooth", "ekf"]
+    for r in records:
+        assert r.error is None and r.detail["exit_status"] == [0]
+        assert r.median_s > 0 and r.peak_rss_mb > 0
+    smooth = records[2].detail
+    assert smooth["report_timings_s"]["total"] > 0
+    assert 0 < smooth["outside_lm_s"] < records[2].median_s
+    summary = {s["name"]: s for s in sb.summarize(records, quick=True)}
+    assert summary["whole pdr smooth wall s (acceptance walk)"]["value"] == records[2].median_s

@@ -1,6 +1,7 @@
 import pytest
 import torch
 
+from pdr.errors import ConfigError
 from pdr.smooth.blocktri import (
     blocktri_cholesky,
     blocktri_inverse_diag,
@@ -106,7 +107,9 @@ def test_auto_method_follows_the_measurements():
     cpu, gpu, mps = torch.device("cpu"), torch.device("cuda"), torch.device("mps")
     assert choose_method("auto", cpu) == "seq"
     assert choose_method("auto", gpu) == "cr" and choose_method("auto", mps) == "cr"
-    assert choose_method("seq", gpu) == "seq" and choose_method("cr", cpu) == "cr"
+    assert choose_method("cr", cpu) == "cr" and choose_method("seq", cpu) == "seq"
+    with pytest.raises(ConfigError, match="seq runs on the CPU"):
+        choose_method("seq", gpu)
 
 
 @pytest.mark.parametrize("method", METHODS)
