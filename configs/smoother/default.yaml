@@ -46,6 +46,6 @@ solver:                    # Levenberg-Marquardt, rules in pdr/smooth/solver.py
   initial_damping: 1.0e-16
   max_damping: 1.0e+12
   min_diagonal: 1.0e-6
-  chunk_nodes: 200000      # rows per torch.func Jacobian evaluation (memory bound)
+  chunk_nodes: 200000      # rows per Jacobian evaluation (memory bound)
   linear_solver: auto      # auto (seq on CPU: in place, less memory; cr on GPU) | cr | seq
   num_threads: 1           # torch CPU threads (0: torch's); small blocks: see docs/performance.md

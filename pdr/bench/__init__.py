@@ -9,8 +9,9 @@ from __future__ import annotations
 import argparse
 
 #: Sections of ``pdr bench`` (:mod:`~pdr.bench.smoother_bench`), and those run by default.
-SECTIONS = ("solve", "cli", "smoother", "baselines", "scaling", "batch", "profile", "faults")
-DEFAULT_SECTIONS = ("cli", "smoother", "baselines", "scaling", "batch")
+SECTIONS = ("solve", "cli", "smoother", "baselines", "array", "scaling", "batch", "long", "profile",
+            "faults")  # fmt: skip
+DEFAULT_SECTIONS = ("cli", "smoother", "baselines", "array", "scaling", "batch")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -7,8 +7,8 @@ shared, a lone absolute time means little. Every case runs in a fresh process (`
 reports its peak resident memory above what it held after building its input (``VmHWM`` minus
 ``VmRSS`` of ``/proc/self/status``, Linux; torch's allocations are invisible to tracemalloc).
 
-Sections (``--only`` picks some; the default runs all but ``solve``, ``profile`` and
-``faults``, about 7 minutes on a loaded 2-core machine; ``solve`` alone takes about 6 more):
+Sections (``--only`` picks some; the default runs all but ``solve``, ``long``, ``profile`` and
+``faults``, about 10 minutes on a 2-core machine; ``solve`` alone takes about 6 more):
 
 * ``solve``: the block-tridiagonal solve against SuperLU and LAPACK's banded Cholesky on random
   systems (:mod:`pdr.bench.blocktri_bench`).
@@ -18,7 +18,8 @@ Sections (``--only`` picks some; the default runs all but ``solve``, ``profile``
 * ``smoother``: :func:`pdr.smooth.api.smooth_batch` to convergence on the acceptance walk,
   ``simulate_preset("rectangle", laps=10, seed=1)`` (~103 s at 200 Hz, MIMU22BT, K = 4,
   n = 42, N ≈ 20,600), true stance labels, ``configs/smoother/default.yaml``; wall time to
-  convergence (LM + uncertainty, the EKF start excluded and timed apart) and the time per LM
+  convergence (LM + uncertainty, the initial guess excluded and timed apart, next to the EKF
+  start of ``initial: ekf``) and the time per LM
   iteration split into ``residuals_jacobians``, ``assembly``, ``linear_solve`` and the rest
   (trial costs, retraction), plus ``uncertainty`` once.
 * ``baselines``:
@@ -34,6 +35,10 @@ Sections (``--only`` picks some; the default runs all but ``solve``, ``profile``
     the first ``ls_cut_s`` seconds, against our LM from the same start: x is the tangent δ of
     every node around the start, residual(x) = the problem's whitened residuals at start ⊕ δ.
     Both final costs and the ratio of the times.
+* ``array``: :func:`pdr.smooth.api.smooth` to convergence on a 40 s ``"random"`` walk of the
+  32-IMU ``mimu4444`` array (K = 32, n = 210) and, as its in-run baseline, the same path with
+  the 4-IMU array: wall, peak memory, iterations, ATE (:func:`case_converged`).
+* ``long`` (only with ``--only long``): the same on a 30-minute 4-IMU walk (≈ 360,000 samples).
 * ``scaling``: ``simulate_preset("random", duration=d, seed=2)`` walks, d = 10 s, 30 s, 2 min,
   10 min, a fixed number of LM iterations each (``max_iterations``): time per sample per
   iteration and the log-log slope of time per iteration against N (least squares fit).
@@ -52,7 +57,8 @@ JSON written by ``--json FILE`` (schema ``"pdr-bench/2"``: ``pdr-bench/1`` of
     {"schema": "pdr-bench/2",
      "env": {... as pdr-bench/1 ..., "sections": [str], "cpu_count": int},
      "results": [                          # pdr-bench/1 records (section "solve") and
-       {"group": "cli" | "smoother" | "sparse_gn" | "least_squares" | "scaling" | "batch",
+       {"group": "cli" | "smoother" | "sparse_gn" | "least_squares" | "array32" | "array4" |
+                 "long" | "scaling" | "batch",
         "solver": str,                     # "lm", "blocktri", "superlu", "scipy_trf",
                                            # "batched", "one_by_one"; cli: "import_torch",
                                            # "help", "smooth", "ekf"
@@ -105,6 +111,7 @@ from pdr.bench.blocktri_bench import (
 from pdr.data.atomic import write_text_atomic
 from pdr.detect.registry import stance_mask
 from pdr.errors import PdrError
+from pdr.smooth.state import tangent_dim
 
 ACCEPTANCE = {"preset": "rectangle", "laps": 10, "seed": 1}
 
@@ -279,6 +286,47 @@ def case_smoother(plan: Plan) -> Record:
     return rec
 
 
+# ---- large arrays and long walks ------------------------------------------------------------
+
+
+def case_converged(walk_args: dict, group: str) -> Record:
+    """:func:`pdr.smooth.api.smooth` to convergence on ``simulate_preset(**walk_args)``.
+
+    True stance, ``configs/smoother/default.yaml``; wall and CPU time of the whole call
+    (initial guess, LM, marginals), its peak resident memory above the simulated walk;
+    detail: ``walk`` (the arguments), ``duration_s``, ``iterations``, ``status``,
+    ``timings_s`` (the LM's split) and ``ate_m`` (3-D RMSE after SE(2) alignment, m).
+    """
+    from pdr.metrics import evaluate
+    from pdr.sim import simulate_preset
+    from pdr.smooth.api import smooth
+
+    walk = simulate_preset(**walk_args)
+    base = reset_peak_rss()
+    t = _clock()
+    (res,) = smooth([walk], config=default_config())
+    wall, cpu = _since(t)
+    peak = peak_rss_since(base)
+    rec = Record(group, "lm", tangent_dim(walk.n_sensors), walk.n_samples, 1, "float64")
+    _fill(rec, [wall], [cpu], walk.n_samples)
+    rec.peak_rss_mb = peak
+    rec.detail = {
+        "walk": walk_args, "duration_s": float(walk.t[-1] - walk.t[0]),
+        "iterations": res.iterations, "status": res.status.name, "timings_s": res.timings,
+        "ate_m": float(evaluate(walk, res.trajectory)["ate_rmse_m"]),
+    }  # fmt: skip
+    return rec
+
+
+#: The 32-IMU case and its in-run baseline (the same 40 s path with the 4-IMU array).
+ARRAY_CASES = {
+    "array32": {"preset": "random", "duration": 40.0, "seed": 3, "array": "mimu4444"},
+    "array4": {"preset": "random", "duration": 40.0, "seed": 3, "array": "mimu22bt"},
+}
+#: The long walk (``--only long``): 30 minutes of the 4-IMU array.
+LONG_CASE = {"preset": "random", "duration": 1800.0, "seed": 4}
+
+
 # ---- the whole command line call -----------------------------------------------------------
 
 
@@ -309,7 +357,6 @@ def case_cli(plan: Plan) -> list[Record]:
     import tempfile
 
     from pdr.data.io import write_walk
-    from pdr.smooth.state import tangent_dim
 
     walk = acceptance_walk(plan.acceptance_laps, plan.acceptance_s)
     py = [sys.executable, "-m", "pdr"]
@@ -661,6 +708,18 @@ def summarize(results: list[Record], quick: bool = False) -> list[dict]:
     out.append(_target("LM wall s per iteration (acceptance walk)",
                        sm[0].detail["per_iteration_s"]["total"] if sm else None, "<= 1",
                        lambda v: v <= 1.0))  # fmt: skip
+    a32, a4 = find("array32", "lm"), find("array4", "lm")
+    out.append(_target("32-IMU 40 s walk wall s (whole smooth)", a32[0].median_s if a32 else None,
+                       "<= 60", lambda v: v <= 60.0))  # fmt: skip
+    out.append(_target("32-IMU 40 s walk peak GiB", a32[0].peak_rss_mb / 1024 if a32 else None,
+                       "<= 4", lambda v: v <= 4.0))  # fmt: skip
+    out.append(_target("32-IMU / 4-IMU wall, same 40 s path",
+                       a32[0].median_s / a4[0].median_s if a32 and a4 else None, "report",
+                       lambda v: True))  # fmt: skip
+    lw = find("long", "lm")
+    out.append(_target("30-min 4-IMU walk converged (peak GiB)",
+                       lw[0].peak_rss_mb / 1024 if lw else None, "completes",
+                       lambda v: lw[0].detail["status"] == "CONVERGED"))  # fmt: skip
     sc = find("scaling", "lm")
     exp = (scaling_exponent([r.n_nodes for r in sc], [r.cpu_median_s for r in sc])
            if len(sc) >= 2 else None)  # fmt: skip
@@ -717,6 +776,13 @@ def run(
     if "baselines" in sections:
         add(_in_child(case_sparse_gn, (plan,), threads))
         add(_in_child(case_least_squares, (plan,), threads))
+    if "array" in sections:
+        for name, walk_args in ARRAY_CASES.items():
+            add(_in_child(case_converged, (walk_args if not quick else {**walk_args,
+                          "duration": 4.0}, name), threads))  # fmt: skip
+    if "long" in sections:
+        add(_in_child(case_converged, (LONG_CASE if not quick else {**LONG_CASE,
+                      "duration": 20.0}, "long"), threads))  # fmt: skip
     if "scaling" in sections:
         for d in plan.scaling_s:
             add(_in_child(case_scaling, (d, plan.scaling_iterations), threads))
@@ -775,6 +841,10 @@ def format_line(r: Record) -> str:
         line += (f"\n    LM {t['total'] - t['uncertainty']:.2f} s, uncertainty "
                  f"{t['uncertainty']:.2f} s, the rest (start-up, I/O, initial guess) "
                  f"{d['outside_lm_s']:.2f} s; exit {d['exit_status']}")  # fmt: skip
+    elif r.group in ("array32", "array4", "long"):
+        t = d["timings_s"]
+        line += (f"  iterations {d['iterations']} ({d['status']}), ATE {d['ate_m'] * 1e3:.1f} mm, "
+                 f"uncertainty {t['uncertainty']:.1f} s, walk {d['duration_s']:.0f} s")  # fmt: skip
     elif r.group in ("scaling", "batch"):
         line += f"  iterations {d['iterations']}"
     return line

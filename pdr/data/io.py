@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from pdr.data.array import read_array, write_array
-from pdr.data.atomic import atomic_path, write_text_atomic
+from pdr.data.atomic import atomic_path, write_csv_atomic, write_text_atomic
 from pdr.data.screen import screen_values
 from pdr.data.validate import (
     AXES,
@@ -270,11 +270,14 @@ def write_walk(walk: Walk, path: str | Path, fmt: Literal["csv", "parquet"] = "c
     check_values(df, str(path / name), extras)
     meta_text = json.dumps(walk.meta, indent=1, default=_json_default) + "\n"
     path.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path / name) as tmp:
-        if fmt == "csv":
-            df.to_csv(tmp, index=False, na_rep="NaN")
-        else:
+    if fmt == "parquet":
+        with atomic_path(path / name) as tmp:
             df.to_parquet(tmp, index=False)
+    elif all(kind in "biuf" for kind in df.dtypes.map(lambda d: d.kind)):
+        write_csv_atomic(path / name, {c: df[c].to_numpy() for c in df.columns})
+    else:  # a text extra column
+        with atomic_path(path / name) as tmp:
+            df.to_csv(tmp, index=False, na_rep="NaN")
     write_array(path / "array.json", walk.array)
     write_text_atomic(path / "meta.json", meta_text)
     for other in IMU_FILES.values():

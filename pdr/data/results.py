@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pdr.data.atomic import atomic_path
+from pdr.data.atomic import atomic_path, write_csv_atomic
 from pdr.data.trajectory import Trajectory
 from pdr.data.walk import Walk
 from pdr.errors import WalkFormatError
@@ -64,8 +64,7 @@ def write_trajectory(path: str | Path, traj: Trajectory) -> None:
     for name, v in data.items():
         if np.shape(v) != (t_len,):
             raise ValueError(f"trajectory column {name!r} has shape {np.shape(v)}, not ({t_len},)")
-    with atomic_path(path) as tmp:
-        pd.DataFrame(data).to_csv(tmp, index=False, na_rep="NaN")
+    write_csv_atomic(path, data)
 
 
 def _read_table(path: Path, required: tuple[str, ...]) -> pd.DataFrame:

@@ -2,7 +2,7 @@
 
 The whole walk is one weighted nonlinear least-squares
 problem over every sample's body state and every sensor's biases, solved by Levenberg-Marquardt
-on the block-tridiagonal normal equations (Jacobians by ``torch.func``), batched over walks.
+on the block-tridiagonal normal equations (analytic and autograd Jacobians), batched over walks.
 
 Layout: :mod:`~pdr.smooth.state` (state, tangent layout, ⊕), :mod:`~pdr.smooth.factors`
 (residuals), :mod:`~pdr.smooth.problem` (Jacobians, assembly, :func:`check_jacobians` for a

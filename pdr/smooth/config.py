@@ -179,7 +179,7 @@ class SolverOptions:
         initial_damping: λ of the first iteration.
         max_damping: a walk whose λ grows past this fails.
         min_diagonal: lower clamp of diag(H) in the Marquardt damping.
-        chunk_nodes: nodes per torch.func Jacobian evaluation (bounds memory).
+        chunk_nodes: rows per autograd or analytic Jacobian evaluation (bounds memory).
         linear_solver: block-tridiagonal factorization of :mod:`pdr.smooth.blocktri`:
             ``"cr"`` (cyclic reduction), ``"seq"`` (block Thomas) or ``"auto"``
             (:func:`pdr.smooth.blocktri.choose_method`: ``"seq"`` on CPU, ``"cr"`` on GPUs).

@@ -1,8 +1,8 @@
 """Whitened residuals of the model (sections III–IV of Kortier et al.), one function per factor.
 
 Each function states only its residual ``r`` (measurement or prediction minus model, divided by
-its standard deviation, so that the factor's cost is ½‖r‖²); Jacobians come from ``torch.func``
-in :mod:`pdr.smooth.problem`, except for the hot factors, whose ``*_jacobian`` companion returns
+its standard deviation, so that the factor's cost is ½‖r‖²); Jacobians come from autograd in
+:mod:`pdr.smooth.problem`, except for the hot factors, whose ``*_jacobian`` companion returns
 the same residual and its analytic Jacobian with respect to the tangent perturbations of its
 variables (``x ⊕ δ`` at ``δ = 0``, :mod:`pdr.smooth.state`), checked against ``torch.func`` and
 central differences in tests/unit/smooth/test_analytic_jacobians.py. Arguments broadcast over

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow.csv
 import pytest
 
 from pdr.cli.main import main
@@ -145,10 +146,11 @@ def test_a_full_disk_is_exit_2_and_keeps_the_old_outputs(walk_dir, tmp_path, cap
     assert main(argv) == 0
     before = {p.name: p.read_bytes() for p in out.iterdir()}
 
-    def full(self, path, **kwargs):
+    def full(*args, **kwargs):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     monkeypatch.setattr(pd.DataFrame, "to_csv", full)
+    monkeypatch.setattr(pyarrow.csv, "write_csv", full)  # trajectory.csv's writer
     capsys.readouterr()
     assert main(argv) == 2
     err = capsys.readouterr().err

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow.csv
 import pytest
 import torch
 
@@ -399,10 +400,11 @@ def test_a_full_disk_stops_the_run_with_a_clear_error(walk_dir, tmp_path, fake, 
     so.smooth_many(walk_dir / "w0", out, progress=False)
     before = _files(out)
 
-    def full(self, path, **kwargs):
+    def full(*args, **kwargs):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     monkeypatch.setattr(pd.DataFrame, "to_csv", full)
+    monkeypatch.setattr(pyarrow.csv, "write_csv", full)  # trajectory.csv's writer
     with pytest.raises(PdrError, match=r"cannot write .*w0/trajectory.csv: No space left"):
         so.smooth_many(walk_dir / "w0", out, progress=False, resume=False)
     assert _files(out) == before

@@ -82,8 +82,9 @@ def test_quick_pieces_produce_the_schema_keys(tmp_path):
     assert set(smoother["per_iteration_s"]) == {
         "residuals_jacobians", "assembly", "linear_solve", "other", "total",
     }  # fmt: skip
-    summary = sb.summarize(records)  # no cli records here (their own test): those are None
-    judged = [s for s in summary if "pdr smooth" not in s["name"] and "start-up" not in s["name"]]
+    summary = sb.summarize(records)  # no cli, array or long records here: those are None
+    absent = ("pdr smooth", "start-up", "IMU", "30-min")
+    judged = [s for s in summary if not any(a in s["name"] for a in absent)]
     assert len(judged) == 6 and all(s["value"] is not None for s in judged)
     assert all(isinstance(s["met"], bool) for s in judged)
     assert all(s["value"] is None and s["met"] is None for s in summary if s not in judged)
@@ -107,3 +108,11 @@ def test_cli_case_times_each_command_in_a_fresh_process():
     assert 0 < smooth["outside_lm_s"] < records[2].median_s
     summary = {s["name"]: s for s in sb.summarize(records, quick=True)}
     assert summary["whole pdr smooth wall s (acceptance walk)"]["value"] == records[2].median_s
+
+
+def test_converged_case_reports_time_memory_and_accuracy():
+    r = sb.case_converged({**sb.ARRAY_CASES["array4"], "duration": 2.0}, "array4")
+    assert r.error is None and r.n == 42 and r.median_s > 0 and r.peak_rss_mb is not None
+    assert r.detail["status"] == "CONVERGED" and r.detail["iterations"] >= 1
+    assert 0 < r.detail["ate_m"] < 0.05  # a 3 s walk with true stance: millimetres
+    assert "ATE" in sb.format_line(r)

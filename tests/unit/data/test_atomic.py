@@ -6,6 +6,8 @@ import errno
 import os
 import stat
 
+import numpy as np
+import pandas as pd
 import pytest
 
 from pdr.data import atomic
@@ -17,6 +19,7 @@ from pdr.data.atomic import (
     check_unit,
     refuse_overwriting,
     remove_leftovers,
+    write_csv_atomic,
     write_text_atomic,
     write_unit,
 )
@@ -142,3 +145,22 @@ def test_outputs_that_are_inputs_are_refused(tmp_path, monkeypatch):
         with pytest.raises(PdrError, match="is an input of this command"):
             refuse_overwriting([tmp_path / "ok.csv", out], inputs)
     refuse_overwriting(["walk/stance.csv", "imu.csv"], inputs)
+
+
+def test_csv_writer_round_trips_float64_and_writes_nan_as_in_the_format(tmp_path):
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal(50) * 10.0 ** rng.integers(-20, 20, 50)
+    x[[3, 7]] = np.nan
+    stance = (rng.random(50) > 0.5).astype(np.int8)
+    write_csv_atomic(tmp_path / "a.csv", {"t": np.arange(50) * 0.005, "x": x, "stance": stance})
+    lines = (tmp_path / "a.csv").read_text().splitlines()
+    assert lines[0] == "t,x,stance" and lines[4].split(",")[1] == "NaN"
+    back = pd.read_csv(tmp_path / "a.csv")
+    np.testing.assert_array_equal(back["x"].to_numpy(), x)  # bit for bit, NaN where NaN
+    assert back["stance"].dtype.kind == "i" and (back["stance"].to_numpy() == stance).all()
+
+
+def test_csv_writer_refuses_text_and_writes_nothing(tmp_path):
+    with pytest.raises(ValueError, match=r"numbers only; column\(s\) \['name'\]"):
+        write_csv_atomic(tmp_path / "a.csv", {"t": [0.0], "name": ["a"]})
+    assert list(tmp_path.iterdir()) == []

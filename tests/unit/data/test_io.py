@@ -2,7 +2,7 @@ import json
 import warnings
 
 import numpy as np
-import pandas as pd
+import pyarrow.csv
 import pytest
 from conftest import gait_walk, two_imu_array, write_raw
 
@@ -320,13 +320,13 @@ def _leftovers(path):
 def test_failed_write_keeps_old_walk(tmp_path, walk, monkeypatch):
     write_walk(walk, tmp_path / "w")
     before = {p.name: p.read_bytes() for p in (tmp_path / "w").iterdir()}
-    real = pd.DataFrame.to_csv
+    real = pyarrow.csv.write_csv
 
-    def half_then_fail(self, path, **kw):
-        real(self.iloc[:10], path, **kw)
+    def half_then_fail(table, sink, options):
+        real(table.slice(0, 10), sink, options)
         raise OSError("disk full")
 
-    monkeypatch.setattr(pd.DataFrame, "to_csv", half_then_fail)
+    monkeypatch.setattr(pyarrow.csv, "write_csv", half_then_fail)
     changed = gait_walk(np.random.default_rng(1))
     with pytest.raises(OSError, match="disk full"):
         write_walk(changed, tmp_path / "w")
