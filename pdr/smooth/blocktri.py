@@ -369,7 +369,7 @@ class SequentialFactor(BlockTriFactor):
     def _solve(self, g: Tensor) -> Tensor:
         # Row-major (r, n) right-hand sides are column-major (n, r) matrices: no copies per node.
         blas = _Blas(self.r.dtype)
-        x = g.mT.clone(memory_format=torch.contiguous_format)  # never the caller's memory
+        x = g.detach().mT.clone(memory_format=torch.contiguous_format)  # not the caller's memory
         r, e, xs = self.r.numpy(), self.e.numpy(), x.numpy()
         with blas.one_thread():
             self._substitute(blas, r, e, xs)
