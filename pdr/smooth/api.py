@@ -37,7 +37,7 @@ from pdr.geometry.quaternion import quat_mul, quat_rotate, quat_yaw, so3_exp
 from pdr.smooth.config import InitialGuess, SmootherConfig
 from pdr.smooth.problem import build_problem
 from pdr.smooth.solver import IterationInfo, Status, levenberg_marquardt
-from pdr.smooth.start import strapdown_start
+from pdr.smooth.start import angular_acceleration, strapdown_start
 from pdr.smooth.state import SmootherState
 from pdr.smooth.uncertainty import Marginals, determination, marginals, system_factor
 
@@ -150,15 +150,10 @@ def initial_state(
                    for i in range(len(g))]  # fmt: skip
     cat = {name: torch.cat([getattr(r, name) for r in results]).to(batch.t)
            for name in ("p_l", "v_l", "a_l", "q_lb", "omega_b", "b_g", "b_a")}  # fmt: skip
-    dt = batch.t[:, 1:] - batch.t[:, :-1]
-    pair = batch.mask[:, 1:] & batch.mask[:, :-1]
-    domega = cat["omega_b"][:, 1:] - cat["omega_b"][:, :-1]
-    alpha = torch.where(pair[..., None], domega / torch.where(pair, dt, 1.0)[..., None], 0.0)
-    alpha = torch.cat([alpha, torch.zeros_like(alpha[:, :1])], dim=1)
     r_sb = batch.r_sb
     state = SmootherState(
-        p_l=cat["p_l"], v_l=cat["v_l"], a_l=cat["a_l"], q_lb=cat["q_lb"],
-        omega_b=cat["omega_b"], alpha_b=alpha,
+        p_l=cat["p_l"], v_l=cat["v_l"], a_l=cat["a_l"], q_lb=cat["q_lb"], omega_b=cat["omega_b"],
+        alpha_b=angular_acceleration(cat["omega_b"], batch.t, batch.mask),
         b_g=torch.einsum("kij,btj->btki", r_sb, cat["b_g"]),
         b_a=torch.einsum("kij,btj->btki", r_sb, cat["b_a"]),
     )  # fmt: skip

@@ -128,6 +128,18 @@ def _drift(t: Tensor, v: Tensor, stance: Tensor) -> Tensor:
     return torch.where((prev_ok | next_ok)[..., None], out, 0.0)
 
 
+def angular_acceleration(omega: Tensor, t: Tensor, mask: Tensor) -> Tensor:
+    """``(B, N, 3)`` α_B (rad/s²) as forward differences of ``omega (B, N, 3)`` rad/s.
+
+    Over each pair of real samples (``mask (B, N)``) at times ``t (B, N)`` s; 0 at the last
+    sample and on padding.
+    """
+    pair = mask[:, 1:] & mask[:, :-1]
+    dt = torch.where(pair, t[:, 1:] - t[:, :-1], 1.0)
+    alpha = torch.where(pair[..., None], (omega[:, 1:] - omega[:, :-1]) / dt[..., None], 0.0)
+    return torch.cat((alpha, torch.zeros_like(alpha[:, :1])), 1)
+
+
 def strapdown_start(
     batch: WalkBatch, stance: Tensor, gravity: Tensor, window: float = INIT_WINDOW_S
 ) -> SmootherState:
@@ -186,9 +198,7 @@ def strapdown_start(
     dp = dt[..., None] * (v_l[:, :-1] + 0.5 * dt[..., None] * a_l[:, :-1])
     p_l = torch.cat((torch.zeros_like(dp[:, :1]), dp.cumsum(1)), 1)
 
-    domega = omega[:, 1:] - omega[:, :-1]
-    alpha = torch.where(pair[..., None], domega / dt.where(pair, 1.0)[..., None], 0.0)
-    alpha = torch.cat((alpha, torch.zeros_like(alpha[:, :1])), 1)
+    alpha = angular_acceleration(omega, t, mask)
     r_sb = batch.r_sb.to(f64)
     b_g_s = torch.einsum("kij,bj->bki", r_sb, b_g)[:, None].expand(b, n, -1, -1)
     dtype = batch.t.dtype
