@@ -7,6 +7,8 @@ gravity: 9.81          # m/s², |g_L|; a walk's meta.json "gravity" wins
 weak_ratio: 0.1        # a bias whose marginal std exceeds this fraction of its prior std is weak
 time_stamps: actual    # actual | regular (a steady clock fitted to jittery stamps)
 initial: strapdown     # LM start: strapdown (tilt from gravity at stance, ZUPT de-drift) | ekf
+start_window_s: 600.0  # s; walks over 1.5x this start from the smoother on overlapping windows
+start_overlap_s: 60.0  # s, overlap of those windows
 sensors:
   sigma_gyr: 0.0025        # rad/s per sample (MPU-9250 class at 200 Hz: 0.01 °/s/√Hz · √200)
   sigma_acc: 0.042         # m/s² per sample (300 µg/√Hz · √200)
@@ -46,6 +48,7 @@ solver:                    # Levenberg-Marquardt, rules in pdr/smooth/solver.py
   initial_damping: 1.0e-16
   max_damping: 1.0e+12
   min_diagonal: 1.0e-6
-  chunk_nodes: 200000      # rows per Jacobian evaluation (memory bound)
+  chunk_nodes: 16384       # rows (nodes x sensors) linearized at a time (memory bound)
   linear_solver: auto      # auto (seq on CPU: in place, less memory; cr on GPU) | cr | seq
+  refine_steps: 0          # iterative refinement of each step (long walks: docs/performance.md)
   num_threads: 1           # torch CPU threads (0: torch's); small blocks: see docs/performance.md

@@ -42,4 +42,4 @@ solver:
   initial_damping: 1.0e-16 # the default
   max_damping: 1.0e+12     # the default
   min_diagonal: 1.0e-6     # the default
-  chunk_nodes: 200000      # the default
+  chunk_nodes: 16384       # the default

@@ -427,7 +427,7 @@ def sparse_gn_steps(problem, state, iterations: int, repeats: int, log=None) -> 
             add("blocktri", _since(t))
         for _ in range(repeats):
             t = _clock()
-            a = to_csc(lin.diag[0], lin.sub[0])
+            a = to_csc(lin.diag[0], lin.sub.dense()[0])
             add("csc_build", _since(t))
             t = _clock()
             x = scipy.sparse.linalg.splu(a, permc_spec="NATURAL").solve(rhs[0].reshape(-1).numpy())

@@ -10,7 +10,8 @@ sample (:func:`pdr.smooth.start.strapdown_start`, no loop over samples), or ``ek
 ZUPT-aided EKF (:func:`pdr.ekf.run_ekf`) with the same stance mask, its body-frame biases mapped
 into every sensor frame (``b_S,i = R_SB,i b_B``) and α_B the finite difference of its ω_B. Either
 is shifted and turned about L's z axis so that it starts at p = 0 with zero heading (the gauge
-fixed by the prior).
+fixed by the prior). A walk longer than 1.5 × ``start_window_s`` starts from the smoother's own
+estimates of overlapping windows instead (:func:`windowed_start`).
 """
 
 from __future__ import annotations
@@ -176,6 +177,96 @@ def align_gauge(state: SmootherState) -> SmootherState:
     )  # fmt: skip
 
 
+def windowed_start(
+    batch: WalkBatch, stance: Tensor, gravity: Tensor, config: SmootherConfig, x0: SmootherState
+) -> SmootherState:
+    """``x0`` with every walk longer than 1.5 × ``start_window_s`` replaced by windowed estimates.
+
+    The walk is cut into windows of ``start_window_s`` overlapping by ``start_overlap_s``; each
+    is smoothed on its own (LM from its ``config.initial`` guess, no marginals), turned about
+    z and shifted to the estimate so far at the middle of the overlap (position and heading
+    equal there), and takes over from there. The LM of the whole walk then starts from it.
+
+    Args:
+        batch: the walks.
+        stance: ``(B, N)`` stance weights.
+        gravity: ``(B,)`` m/s².
+        config: the settings (``start_window_s``, ``start_overlap_s``, the solver's).
+        x0: the whole-walk initial state (kept for the shorter walks).
+    """
+    window, overlap = config.start_window_s, config.start_overlap_s
+    out = {f.name: getattr(x0, f.name).clone() for f in dataclasses.fields(x0)}
+    for i in range(batch.t.shape[0]):
+        n = int(batch.lengths[i])
+        t = batch.t[i, :n]
+        if float(t[-1] - t[0]) <= 1.5 * window:
+            continue
+        spliced: SmootherState | None = None
+        for lo, hi, splice in _windows(t, window, overlap):
+            one = _sub_batch(batch, i)
+            one = dataclasses.replace(
+                one, t=one.t[:, lo:hi], gyr=one.gyr[:, lo:hi], acc=one.acc[:, lo:hi],
+                mask=one.mask[:, lo:hi], lengths=torch.full_like(one.lengths, hi - lo),
+                stance=None if one.stance is None else one.stance[:, lo:hi],
+            )  # fmt: skip
+            w_stance = stance[i : i + 1, lo:hi]
+            xw = initial_state(one, stance_mask(w_stance), gravity[i : i + 1], config.initial)
+            problem = build_problem(one, w_stance, gravity[i : i + 1], xw.q_lb[:, 0], config)
+            state = levenberg_marquardt(problem, xw, config.solver).state
+            if spliced is None:
+                spliced = state
+                continue
+            state = _match_at(state, splice - lo, spliced, splice)
+            spliced = SmootherState(**{
+                f.name: torch.cat((getattr(spliced, f.name)[:, : splice],
+                                   getattr(state, f.name)[:, splice - lo :]), 1)
+                for f in dataclasses.fields(state)
+            })  # fmt: skip
+        for name, value in out.items():
+            value[i, :n] = getattr(spliced, name)[0]
+    return SmootherState(**out)
+
+
+def _windows(t: Tensor, window: float, overlap: float) -> list[tuple[int, int, int]]:
+    """``(lo, hi, splice)`` sample ranges of overlapping windows covering times ``t``.
+
+    Each window spans ``window`` s (the last one up to the end: at most 1.5 ``window``), the
+    next starts ``overlap`` s before its end; ``splice`` is the sample in the middle of the
+    overlap of a window with the one before (0 for the first).
+    """
+    times = t.cpu().numpy()
+    out, lo, splice = [], 0, 0
+    while True:
+        end = times[lo] + window
+        if times[-1] - end <= 0.5 * window:
+            out.append((lo, len(times), splice))
+            return out
+        hi = int(np.searchsorted(times, end))
+        out.append((lo, hi, splice))
+        next_lo = int(np.searchsorted(times, end - overlap))
+        splice = int(np.searchsorted(times, end - 0.5 * overlap))
+        lo = next_lo
+
+
+def _match_at(state: SmootherState, k: int, ref: SmootherState, j: int) -> SmootherState:
+    """``state`` turned about z and shifted: its sample ``k`` at ``ref``'s sample ``j``.
+
+    Position and heading equal there; the body-frame variables are unchanged.
+    """
+    phi = torch.zeros(1, 3, dtype=state.p_l.dtype, device=state.p_l.device)
+    phi[:, 2] = quat_yaw(ref.q_lb[:, j]) - quat_yaw(state.q_lb[:, k])
+    qz = so3_exp(phi)[:, None]
+
+    def turn(v: Tensor) -> Tensor:
+        return quat_rotate(qz.expand(*v.shape[:-1], 4), v)
+
+    p = turn(state.p_l - state.p_l[:, k : k + 1]) + ref.p_l[:, j : j + 1]
+    return dataclasses.replace(
+        state, p_l=p, v_l=turn(state.v_l), a_l=turn(state.a_l),
+        q_lb=quat_mul(qz.expand_as(state.q_lb), state.q_lb),
+    )  # fmt: skip
+
+
 def smooth_batch(
     batch: WalkBatch,
     stance: Tensor,
@@ -234,6 +325,7 @@ def _smooth_batch(
     x0 = initial
     if x0 is None:
         x0 = initial_state(batch, stance_mask(stance), gravity, cfg.initial)
+        x0 = windowed_start(batch, stance, gravity, cfg, x0)
     q_ref = align_gauge(x0).q_lb[:, 0]
     problem = build_problem(batch, stance, gravity, q_ref, cfg)
     res = levenberg_marquardt(problem, x0, cfg.solver, callback)

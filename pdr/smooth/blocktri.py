@@ -4,7 +4,9 @@ The Gauss-Newton / Levenberg-Marquardt normal matrix of the smoother couples onl
 nodes, so ``H`` (``N`` nodes of ``n`` tangent dimensions each) is given by its blocks alone:
 
 * ``diag: (B, N, n, n)``, ``diag[b, k] = H[k, k]`` (symmetric positive definite);
-* ``sub: (B, N-1, n, n)``, ``sub[b, k] = H[k+1, k]``, so ``H[k, k+1] = sub[b, k]ᵀ``;
+* ``sub: (B, N-1, n, n)``, ``sub[b, k] = H[k+1, k]``, so ``H[k, k+1] = sub[b, k]ᵀ``, or the
+  same blocks stored by their structure (:class:`SubBlocks`: a dense leading block and a
+  diagonal, the smoother's form);
 * ``rhs: (B, N, n)``.
 
 No dense ``(N n) × (N n)`` matrix is formed. Two methods factor it; the smoother picks one with
@@ -30,7 +32,12 @@ substitution is ``xᵢ = Rᵢ⁻¹ (wᵢ - Pᵢᵀ x_{i-1} - Qᵢᵀ x_{i+1})``.
 
 The sequential method ``"seq"`` is the block Thomas recursion (block Cholesky in the natural
 order): ``R_0ᵀ R_0 = H[0, 0]``, ``E_k = H[k+1, k] R_k⁻¹``,
-``R_{k+1}ᵀ R_{k+1} = H[k+1, k+1] - E_k E_kᵀ``.
+``R_{k+1}ᵀ R_{k+1} = H[k+1, k+1] - E_k E_kᵀ``. It keeps only the ``R_k`` (in place of the
+diagonal blocks) and the caller's sub-diagonal blocks, not the dense ``E_k``: the substitution
+applies ``H[k+1, k]`` and ``S_k⁻¹ = R_k⁻¹ R_k⁻ᵀ`` instead (``c_{k+1} = g_{k+1} - H[k+1, k] S_k⁻¹
+c_k``, ``x_k = S_k⁻¹ (c_k - H[k+1, k]ᵀ x_{k+1})``), and the selected inversion recomputes each
+``E_k``, so that the factor of the smoother's system takes ``n² + 18² + 6K`` values per node
+instead of ``2 n²`` (40 % less at K = 4, 50 % at K = 32).
 It has half the work of cyclic reduction but a loop over the ``N`` nodes (and the walks), so it
 calls LAPACK/BLAS (through ``scipy.linalg``, one thread, in place) three times per node:
 on ``n × n`` blocks of this size torch's calls cost two to three times more than the same
@@ -64,6 +71,48 @@ Tensor = torch.Tensor
 # a level is one piece. Measured on a 2-core AVX-512 CPU, n = 42, B = 1, N = 16,000 (factor and
 # solve): 16 and 256 are 10 % slower than 64, a whole level at once is 1.5 times slower.
 _CPU_PIECE_BLOCKS = 64
+
+
+@dataclass(frozen=True)
+class SubBlocks:
+    """Sub-diagonal blocks ``H[k+1, k]`` stored by their structure.
+
+    A dense leading ``m × m`` block, a diagonal after it, zeros elsewhere. The smoother's
+    system has this form with ``m = 18``: the dynamics couple the body entries of
+    consecutive nodes, each bias random walk couples a bias entry only to itself, and nothing
+    couples body and biases across nodes. A plain ``(B, N-1, n, n)`` tensor is the case
+    ``m = n`` (:meth:`of`).
+
+    Attributes:
+        lead: ``(B, N-1, m, m)`` the blocks ``H[k+1, k][:m, :m]``.
+        diagonal: ``(B, N-1, n - m)`` the diagonals of ``H[k+1, k][m:, m:]``.
+
+    """
+
+    lead: Tensor
+    diagonal: Tensor
+
+    @classmethod
+    def of(cls, sub: Tensor | SubBlocks) -> SubBlocks:
+        """``sub`` itself, or dense blocks ``(B, N-1, n, n)`` as ``m = n`` (a view, no copy)."""
+        if isinstance(sub, SubBlocks):
+            return sub
+        return cls(sub, sub.new_empty(*sub.shape[:2], 0))
+
+    @property
+    def n(self) -> int:
+        """Tangent dimension of a node."""
+        return self.lead.shape[-1] + self.diagonal.shape[-1]
+
+    def dense(self) -> Tensor:
+        """``(B, N-1, n, n)`` the blocks (the caller's tensor where ``m = n``)."""
+        if self.diagonal.shape[-1] == 0:
+            return self.lead
+        m = self.lead.shape[-1]
+        out = self.lead.new_zeros(*self.lead.shape[:2], self.n, self.n)
+        out[..., :m, :m] = self.lead
+        out[..., m:, m:].diagonal(dim1=-2, dim2=-1).copy_(self.diagonal)
+        return out
 
 
 @dataclass(frozen=True)
@@ -125,11 +174,14 @@ def _congruence_inverse(r: Tensor, inner: Tensor) -> Tensor:
     return _tri(r, _tri(r, inner).mT)
 
 
-def _check_shapes(diag: Tensor, sub: Tensor) -> tuple[int, int]:
-    """``(B, N)`` of matching ``diag (B, N, n, n)`` and ``sub (B, N-1, n, n)``."""
+def _check_shapes(diag: Tensor, sub: SubBlocks) -> tuple[int, int]:
+    """``(B, N)`` of matching ``diag (B, N, n, n)`` and ``sub`` (``N - 1`` blocks of ``n``)."""
     b, num, n = diag.shape[:3]
-    if diag.shape != (b, num, n, n) or sub.shape != (b, num - 1, n, n):
-        raise ValueError(f"shapes diag {tuple(diag.shape)}, sub {tuple(sub.shape)} do not match")
+    m = sub.lead.shape[-1]
+    lead, rest = (b, num - 1, m, m), (b, num - 1, n - m)
+    if diag.shape != (b, num, n, n) or sub.lead.shape != lead or sub.diagonal.shape != rest:
+        shapes = f"lead {tuple(sub.lead.shape)}, diagonal {tuple(sub.diagonal.shape)}"
+        raise ValueError(f"shapes diag {tuple(diag.shape)}, sub {shapes} do not match")
     return b, num
 
 
@@ -323,14 +375,15 @@ def _reduce_level(d: Tensor, s: Tensor, chunk: int) -> tuple[_Level, Tensor, Ten
 
 
 def cyclic_reduction_cholesky(
-    diag: Tensor, sub: Tensor, chunk: int | None = None
+    diag: Tensor, sub: Tensor | SubBlocks, chunk: int | None = None
 ) -> CyclicReductionFactor:
     """Factor ``H`` by block cyclic reduction, ``⌈log₂ N⌉`` levels of batched operations.
 
     Args:
         diag: ``(B, N, n, n)`` diagonal blocks ``H[k, k]``, symmetric (only the upper triangle
             is read).
-        sub: ``(B, N-1, n, n)`` sub-diagonal blocks ``H[k+1, k]``.
+        sub: ``(B, N-1, n, n)`` sub-diagonal blocks ``H[k+1, k]`` (:class:`SubBlocks` are
+            expanded to them: the reduced levels are dense).
         chunk: even nodes per piece of a reduction level (a CPU cache blocking; the result does
             not depend on it); None: ``max(1, 64 // B)`` on CPU, a whole level elsewhere.
 
@@ -338,7 +391,8 @@ def cyclic_reduction_cholesky(
         The factor.
 
     """
-    b, num = _check_shapes(diag, sub)
+    b, num = _check_shapes(diag, SubBlocks.of(sub))
+    sub = SubBlocks.of(sub).dense()
     if chunk is None:
         chunk = max(1, _CPU_PIECE_BLOCKS // b) if diag.device.type == "cpu" else num
     ok = torch.ones(b, dtype=torch.bool, device=diag.device)
@@ -359,60 +413,88 @@ class SequentialFactor(BlockTriFactor):
     Attributes:
         r: ``(B, N, n, n)`` upper Cholesky factors ``R_k`` of the Schur complements (row-major,
             zeros below the diagonal).
-        e: ``(B, N-1, n, n)`` ``E_k = H[k+1, k] R_k⁻¹``.
+        sub: the caller's blocks ``H[k+1, k]`` (a reference: do not change them in place while
+            the factor is in use).
 
     """
 
     r: Tensor
-    e: Tensor
+    sub: SubBlocks
 
     def _solve(self, g: Tensor) -> Tensor:
-        # Row-major (r, n) right-hand sides are column-major (n, r) matrices: no copies per node.
         blas = _Blas(self.r.dtype)
-        x = g.detach().mT.clone(memory_format=torch.contiguous_format)  # not the caller's memory
-        r, e, xs = self.r.numpy(), self.e.numpy(), x.numpy()
+        x = g.detach().clone(memory_format=torch.contiguous_format)  # not the caller's memory
         with blas.one_thread():
-            self._substitute(blas, r, e, xs)
-        return x.mT
+            for col in range(x.shape[-1]):
+                xs = x[..., col].contiguous()
+                self._substitute(blas, xs.numpy())
+                x[..., col] = xs
+        return x
 
-    def _substitute(self, blas: _Blas, r: np.ndarray, e: np.ndarray, xs: np.ndarray) -> None:
-        """Forward and back substitution in place of the right-hand sides ``xs (B, N, r, n)``."""
+    def _substitute(self, blas: _Blas, xs: np.ndarray) -> None:
+        """Forward and back substitution in place of the right-hand sides ``xs (B, N, n)``."""
+        r, lead, diagonal = (t.detach().numpy() for t in (self.r, self.sub.lead, self.sub.diagonal))
+        m = lead.shape[-1]
+        z = np.empty(xs.shape[-1], dtype=xs.dtype)
         lo, tr, over = 1, 1, 1  # LAPACK flags, positional (keywords cost a µs per call)
         for w in np.flatnonzero(self.ok.numpy()):
-            rk, ek, xk = _columns(r[w]), _columns(e[w]), _columns(xs[w])
-            blas.trsm(1.0, rk[0], xk[0], 0, lo, 0, 0, over)
-            for k in range(1, len(rk)):  # y_k = R_k⁻ᵀ (g_k - E_{k-1} y_{k-1})
-                blas.gemm(-1.0, ek[k - 1], xk[k - 1], 1.0, xk[k], tr, 0, over)
-                blas.trsm(1.0, rk[k], xk[k], 0, lo, 0, 0, over)
-            blas.trsm(1.0, rk[-1], xk[-1], 0, lo, tr, 0, over)
-            for k in range(len(rk) - 2, -1, -1):  # x_k = R_k⁻¹ (y_k - E_kᵀ x_{k+1})
-                blas.gemm(-1.0, ek[k], xk[k + 1], 1.0, xk[k], 0, 0, over)
-                blas.trsm(1.0, rk[k], xk[k], 0, lo, tr, 0, over)
+            rk, sk, dk, c = _columns(r[w]), _columns(lead[w]), diagonal[w], xs[w]
+            rest = dk.shape[-1] > 0
+            for k in range(len(rk) - 1):  # c_{k+1} -= H[k+1, k] S_k⁻¹ c_k
+                np.copyto(z, c[k])
+                blas.potrs(rk[k], z, lo, over)
+                blas.gemv(-1.0, sk[k], z[:m], 1.0, c[k + 1][:m], 0, 1, 0, 1, tr, over)
+                if rest:
+                    c[k + 1][m:] -= dk[k] * z[m:]
+            blas.potrs(rk[-1], c[-1], lo, over)
+            for k in range(len(rk) - 2, -1, -1):  # x_k = S_k⁻¹ (c_k - H[k+1, k]ᵀ x_{k+1})
+                blas.gemv(-1.0, sk[k], c[k + 1][:m], 1.0, c[k][:m], 0, 1, 0, 1, 0, over)
+                if rest:
+                    c[k][m:] -= dk[k] * c[k + 1][m:]
+                blas.potrs(rk[k], c[k], lo, over)
 
     def _takahashi(self, keep: Callable[[int, int, np.ndarray, np.ndarray | None], None]) -> None:
         """Takahashi's backward recursion, ``keep(walk, k, Σ[k, k], Σ[k+1, k] or None)``.
 
-        With ``M_k = H[k+1, k] S_k⁻¹ = E_k R_k⁻ᵀ``: ``Σ[k+1, k] = -Σ[k+1, k+1] M_k`` and
-        ``Σ[k, k] = R_k⁻¹ (I + E_kᵀ Σ[k+1, k+1] E_k) R_k⁻ᵀ``. Only the walks with ``ok``.
+        The blocks passed to ``keep`` are scratch, valid during the call only. With
+        ``S_k = R_kᵀ R_k`` and ``C_k = H[k+1, k]``: ``Σ[k+1, k] = -Σ[k+1, k+1] C_k S_k⁻¹`` and
+        ``Σ[k, k] = S_k⁻¹ (I - C_kᵀ Σ[k+1, k])``: ``S_k⁻¹`` from the factor (LAPACK ``potri``)
+        and two symmetric products per node (see :class:`_Coupling` for why not triangular
+        solves); the products with ``C_k`` use its structure (:class:`SubBlocks`). Only the
+        walks with ``ok``.
         """
         blas = _Blas(self.r.dtype)
-        r, e = self.r.numpy(), self.e.numpy()
-        eye = np.eye(r.shape[-1], dtype=r.dtype, order="F")
-        lo, tr = 1, 1  # LAPACK flags, positional (keywords cost a µs per call)
+        r, lead, diagonal = (t.numpy() for t in (self.r, self.sub.lead, self.sub.diagonal))
+        n, m = r.shape[-1], lead.shape[-1]
+        eye = np.eye(n, dtype=r.dtype)
+        # scratch, reused per node: S_k⁻¹ (lower triangle), P = Σ[k+1, k+1] C_k, Σ[k+1, k],
+        # I - C_kᵀ Σ[k+1, k], S_k⁻¹ of it; Σ[k, k]
+        inv, p, sub, x, s_x = (np.empty((n, n), dtype=r.dtype, order="F") for _ in range(5))
+        cov = np.empty((n, n), dtype=r.dtype)
+        lo, over = 1, 1  # LAPACK flags, positional (keywords cost a µs per call)
         with blas.one_thread():
             for w in np.flatnonzero(self.ok.numpy()):
-                rk, ek = _columns(r[w]), _columns(e[w])
-                cov = blas.congruence_inverse(rk[-1], eye)
+                rk, ck, dk = _columns(r[w]), lead[w], diagonal[w]
+                np.copyto(cov, blas.potrs(rk[-1], eye, lo)[0])  # S⁻¹, symmetric
                 keep(w, len(rk) - 1, cov, None)
                 for k in range(len(rk) - 2, -1, -1):
-                    es = blas.gemm(1.0, ek[k], cov)  # E_kᵀ Σ[k+1, k+1]
-                    inner = blas.gemm(1.0, es, ek[k], 1.0, eye, 0, tr)  # I + es E_k
-                    sub = blas.trsm(-1.0, rk[k], es, 0, lo, tr).T  # -(R_k⁻¹ es)ᵀ = Σ[k+1, k]
-                    cov = blas.congruence_inverse(rk[k], 0.5 * (inner + inner.T))
+                    np.copyto(inv, rk[k])
+                    blas.potri(inv, lo, over)
+                    np.matmul(cov[:, :m], ck[k], out=p[:, :m])
+                    np.multiply(cov[:, m:], dk[k], out=p[:, m:])
+                    blas.symm(-1.0, inv, p, 0.0, sub, 1, lo, over)  # -P S⁻¹ = Σ[k+1, k]
+                    np.matmul(ck[k].T, sub[:m], out=x[:m])
+                    np.multiply(dk[k][:, None], sub[m:], out=x[m:])
+                    np.subtract(eye, x, out=x)
+                    blas.symm(1.0, inv, x, 0.0, s_x, 0, lo, over)  # S⁻¹ x = Σ[k, k]
+                    np.add(s_x, s_x.T, out=cov)
+                    cov *= 0.5
                     keep(w, k, cov, sub)
 
     def _inverse_blocks(self) -> tuple[Tensor, Tensor]:
-        diag, sub = torch.zeros_like(self.r), torch.zeros_like(self.e)
+        b, num, n = self.r.shape[:3]
+        diag = torch.zeros_like(self.r)
+        sub = torch.zeros(b, max(num - 1, 0), n, n, dtype=self.r.dtype)
         d, s = diag.numpy(), sub.numpy()
 
         def keep(w: int, k: int, cov: np.ndarray, off: np.ndarray | None) -> None:
@@ -444,6 +526,35 @@ def _columns(blocks: np.ndarray) -> list[np.ndarray]:
     return [x.T for x in blocks]
 
 
+class _Coupling:
+    """``E_k = H[k+1, k] R_k⁻¹`` of one node at a time, in column-major scratch blocks.
+
+    Through the explicit inverse ``R_k⁻¹`` (LAPACK ``trtri``) and products, not a triangular
+    solve with ``n`` right-hand sides: on these blocks OpenBLAS's ``trsm`` is far slower than
+    ``trtri`` and a product together (one thread, AMD EPYC: n = 42, 10.5 µs against 7.2 µs +
+    products; n = 210, 1.63 ms against 0.38 ms + products). The product with ``H[k+1, k]``
+    uses its structure (:class:`SubBlocks`).
+    """
+
+    def __init__(self, sub: SubBlocks):
+        self.lead, self.diagonal = sub.lead.detach().numpy(), sub.diagonal.detach().numpy()
+        self.m, n = self.lead.shape[-1], sub.n
+        self.inv = np.empty((n, n), dtype=self.lead.dtype, order="F")
+        self.e = np.empty((n, n), dtype=self.lead.dtype, order="F")
+
+    def factor(self, blas: _Blas, w: int, k: int, lower: np.ndarray) -> np.ndarray:
+        """The column-major ``E_kᵀ = L⁻¹ H[k+1, k]ᵀ`` of walk ``w`` for ``lower = L = R_kᵀ``.
+
+        (LAPACK's view of the row-major ``E_k``, see :class:`_Blas`.) Valid until the next call.
+        """
+        inv, e, m = self.inv, self.e, self.m
+        np.copyto(inv, lower)  # zeros above the diagonal (potrf's clean)
+        blas.trtri(inv, 1, 0, 1)  # L⁻¹, lower, in place
+        np.matmul(inv[:, :m], self.lead[w, k].T, out=e[:, :m])
+        np.multiply(inv[:, m:], self.diagonal[w, k], out=e[:, m:])
+        return e
+
+
 class _Blas:
     """The LAPACK/BLAS routines of one dtype, on row-major blocks seen as column-major.
 
@@ -459,9 +570,14 @@ class _Blas:
             raise ValueError(f"the sequential factorization needs float32 or float64, not {dtype}")
         p = "d" if dtype == torch.float64 else "s"
         self.potrf = getattr(lapack, p + "potrf")
+        self.potrs = getattr(lapack, p + "potrs")
+        self.potri = getattr(lapack, p + "potri")
+        self.trtri = getattr(lapack, p + "trtri")
+        self.symm = getattr(blas, p + "symm")
         self.trsm = getattr(blas, p + "trsm")
         self.syrk = getattr(blas, p + "syrk")
         self.gemm = getattr(blas, p + "gemm")
+        self.gemv = getattr(blas, p + "gemv")
 
     @staticmethod
     def one_thread() -> contextlib.AbstractContextManager:
@@ -475,52 +591,53 @@ class _Blas:
             return contextlib.nullcontext()
         return threadpool_limits(1, user_api="blas")
 
-    def congruence_inverse(self, lower: np.ndarray, inner: np.ndarray) -> np.ndarray:
-        """``R⁻¹ inner R⁻ᵀ`` for ``lower = Rᵀ`` (column-major), as a column-major array."""
-        left = self.trsm(1.0, lower, inner, 0, 1, 1)  # R⁻¹ inner = L⁻ᵀ inner
-        return self.trsm(1.0, lower, left, 1, 1, 0, 0, 1)  # (·) R⁻ᵀ = (·) L⁻¹, in place
 
-
-def sequential_cholesky(diag: Tensor, sub: Tensor, overwrite: bool = False) -> SequentialFactor:
+def sequential_cholesky(
+    diag: Tensor, sub: Tensor | SubBlocks, overwrite: bool = False
+) -> SequentialFactor:
     """Factor ``H`` by the block Thomas recursion: LAPACK/BLAS calls per node, on the CPU.
 
     Each node costs three calls (``potrf``, ``trsm``, ``syrk``) through ``scipy.linalg``: on
     blocks of this size the per-call cost of LAPACK is a third of torch's (see the module
-    docstring), and the recursion is sequential anyway.
+    docstring), and the recursion is sequential anyway. ``E_k`` lives in one scratch block.
 
     Args:
         diag: ``(B, N, n, n)`` diagonal blocks ``H[k, k]``, symmetric (only the upper triangle
             is read), on the CPU, float32 or float64.
-        sub: ``(B, N-1, n, n)`` sub-diagonal blocks ``H[k+1, k]``.
-        overwrite: store ``R_k`` in ``diag`` and ``E_k`` in ``sub`` (no new ``O(N n²)``
-            memory; both inputs are lost) where they are contiguous.
+        sub: ``(B, N-1, n, n)`` sub-diagonal blocks ``H[k+1, k]`` or :class:`SubBlocks`; kept by
+            reference, never written.
+        overwrite: store ``R_k`` in ``diag`` (no new ``O(N n²)`` memory; ``H[k, k]`` is lost)
+            where it is contiguous.
 
     Returns:
         The factor.
 
     """
+    sub = SubBlocks.of(sub)
     b, num = _check_shapes(diag, sub)
     if diag.device.type != "cpu":
         raise ValueError(f"the sequential factorization runs on the CPU, not {diag.device}")
     blas = _Blas(diag.dtype)
-    inplace = overwrite and diag.is_contiguous() and sub.is_contiguous()
+    sub = SubBlocks(*(t.detach().contiguous() for t in (sub.lead, sub.diagonal)))
+    inplace = overwrite and diag.is_contiguous()
     r = diag.detach() if inplace else diag.detach().clone(memory_format=torch.contiguous_format)
-    e = sub.detach() if inplace else sub.detach().clone(memory_format=torch.contiguous_format)
+    coupling = _Coupling(sub)
     ok = np.ones(b, dtype=bool)
     lo, tr, over = 1, 1, 1  # LAPACK flags, positional (keywords cost a µs per call)
-    with blas.one_thread():
-        for w, (rw, ew) in enumerate(zip(r.numpy(), e.numpy(), strict=True)):
-            rk, ek = _columns(rw), _columns(ew)
+    # non-finite input is found on the diagonal below, not by numpy's warnings
+    with blas.one_thread(), np.errstate(invalid="ignore", over="ignore"):
+        for w, rw in enumerate(r.numpy()):
+            rk = _columns(rw)
             for k in range(num):  # S_k = R_kᵀ R_k, E_k = H[k+1, k] R_k⁻¹, S_k+1 -= E_k E_kᵀ
                 if blas.potrf(rk[k], lo, 1, over)[1] != 0:  # clean=1: zeros below R's diagonal
                     ok[w] = False  # not positive definite: the rest of the walk is not factored
                     break
                 if k + 1 < num:
-                    blas.trsm(1.0, rk[k], ek[k], 0, lo, 0, 0, over)
-                    blas.syrk(-1.0, ek[k], 1.0, rk[k + 1], tr, lo, over)
+                    ek = coupling.factor(blas, w, k, rk[k])
+                    blas.syrk(-1.0, ek, 1.0, rk[k + 1], tr, lo, over)
     # Non-finite input passes potrf unnoticed: as in _cholesky it shows on the diagonal.
     finite = torch.isfinite(r.diagonal(dim1=-2, dim2=-1).sum((-1, -2)))
-    return SequentialFactor(torch.from_numpy(ok) & finite, r, e)
+    return SequentialFactor(torch.from_numpy(ok) & finite, r, sub)
 
 
 Method = Literal["cr", "seq"]
@@ -542,20 +659,21 @@ def choose_method(choice: MethodChoice, device: torch.device) -> Method:
 
 
 def blocktri_cholesky(
-    diag: Tensor, sub: Tensor, method: Method = "cr", overwrite: bool = False
+    diag: Tensor, sub: Tensor | SubBlocks, method: Method = "cr", overwrite: bool = False
 ) -> BlockTriFactor:
     """Factor the SPD block-tridiagonal matrix ``H``.
 
     Args:
         diag: ``(B, N, n, n)`` diagonal blocks ``H[k, k]``, symmetric (only the upper triangle
             is read).
-        sub: ``(B, N-1, n, n)`` sub-diagonal blocks ``H[k+1, k]``.
+        sub: ``(B, N-1, n, n)`` sub-diagonal blocks ``H[k+1, k]``, or :class:`SubBlocks`;
+            never written, and kept by reference in the factor.
         method: ``"cr"`` block cyclic reduction (``O(log N)`` sequential depth: the choice
             for GPUs), ``"seq"`` the block Thomas recursion (half the work, ``N`` sequential
             steps: the choice on CPU); :func:`choose_method` picks one for the smoother.
-        overwrite: allow the factorization to store its factor in ``diag`` and ``sub`` (then
-            both are lost): ``"seq"`` does, saving ``2 N n²`` values; ``"cr"`` leaves them
-            intact (its levels differ in size from the input).
+        overwrite: allow the factorization to store its factor in ``diag`` (then ``H[k, k]``
+            is lost): ``"seq"`` does, saving ``N n²`` values; ``"cr"`` leaves it intact (its
+            levels differ in size from the input).
 
     Returns:
         The factor; ``factor.ok: (B,)`` tells which walks' matrices were positive definite.
@@ -569,13 +687,13 @@ def blocktri_cholesky(
 
 
 def blocktri_solve(
-    diag: Tensor, sub: Tensor, rhs: Tensor, method: Method = "cr"
+    diag: Tensor, sub: Tensor | SubBlocks, rhs: Tensor, method: Method = "cr"
 ) -> tuple[Tensor, Tensor]:
     """Solve ``H x = rhs`` for an SPD block-tridiagonal ``H`` (see :func:`blocktri_cholesky`).
 
     Args:
         diag: ``(B, N, n, n)`` diagonal blocks.
-        sub: ``(B, N-1, n, n)`` sub-diagonal blocks ``H[k+1, k]``.
+        sub: ``(B, N-1, n, n)`` sub-diagonal blocks ``H[k+1, k]`` or :class:`SubBlocks`.
         rhs: ``(B, N, n)``.
         method: see :func:`blocktri_cholesky`.
 
@@ -588,7 +706,7 @@ def blocktri_solve(
 
 
 def blocktri_inverse_diag(
-    diag: Tensor, sub: Tensor, method: Method = "cr"
+    diag: Tensor, sub: Tensor | SubBlocks, method: Method = "cr"
 ) -> tuple[Tensor, Tensor]:
     """Diagonal blocks of ``H⁻¹`` (marginal covariances), ``O(N)``.
 
@@ -597,7 +715,7 @@ def blocktri_inverse_diag(
 
     Args:
         diag: ``(B, N, n, n)`` diagonal blocks.
-        sub: ``(B, N-1, n, n)`` sub-diagonal blocks ``H[k+1, k]``.
+        sub: ``(B, N-1, n, n)`` sub-diagonal blocks ``H[k+1, k]`` or :class:`SubBlocks`.
         method: see :func:`blocktri_cholesky`.
 
     Returns:

@@ -179,11 +179,17 @@ class SolverOptions:
         initial_damping: λ of the first iteration.
         max_damping: a walk whose λ grows past this fails.
         min_diagonal: lower clamp of diag(H) in the Marquardt damping.
-        chunk_nodes: rows per autograd or analytic Jacobian evaluation (bounds memory).
+        chunk_nodes: rows (nodes × sensors) linearized at a time: Jacobians and their
+            assembly, a part of a walk or several short walks (bounds the transient memory).
         linear_solver: block-tridiagonal factorization of :mod:`pdr.smooth.blocktri`:
             ``"cr"`` (cyclic reduction), ``"seq"`` (block Thomas) or ``"auto"``
             (:func:`pdr.smooth.blocktri.choose_method`: ``"seq"`` on CPU, ``"cr"`` on GPUs).
             The results agree to round-off.
+        refine_steps: iterative-refinement steps of each LM step (0: none): the residual
+            ``-g - (H + λD) δ`` by a matrix-free product with H, solved with the same factor
+            (one substitution and one pass over the factors each). For long walks, whose
+            weakly curved global modes (position, heading drift) the factorization's round-off
+            blurs; see docs/performance.md, Long walks.
         num_threads: torch CPU threads while smoothing (restored afterwards); 0 leaves torch's
             setting. The blocks are small (n = 18 + 6K): on a shared 2-core machine two
             threads made a 8,557-sample walk 9 times slower (123 s against 13.6 s wall,
@@ -198,15 +204,18 @@ class SolverOptions:
     initial_damping: float = 1e-16
     max_damping: float = 1e12
     min_diagonal: float = 1e-6
-    chunk_nodes: int = 200_000
+    chunk_nodes: int = 16_384
     linear_solver: LinearSolver = "auto"
+    refine_steps: int = 0
     num_threads: int = 1
 
     def __post_init__(self) -> None:
         _check_positive(self)
         _check_choice("damping", self.damping, ("marquardt", "identity"))
         _check_choice("linear_solver", self.linear_solver, ("auto", "cr", "seq"))
-        for name, least in (("max_iterations", 0), ("chunk_nodes", 1), ("num_threads", 0)):
+        limits = (("max_iterations", 0), ("chunk_nodes", 1), ("refine_steps", 0),
+                  ("num_threads", 0))  # fmt: skip
+        for name, least in limits:
             if getattr(self, name) < least:
                 raise ValueError(f"{name} must be >= {least}, got {getattr(self, name)}")
 
@@ -227,12 +236,20 @@ class SmootherConfig:
             (gyro integration, tilt from gravity at every stance phase, velocity de-drifted to
             zero at every stance sample; :mod:`pdr.smooth.start`) or ``"ekf"`` (the ZUPT-aided
             EKF, a loop over samples).
+        start_window_s: s; a walk longer than 1.5 × this starts from the smoother itself run on
+            overlapping windows of this length (each from ``initial``), spliced in the middle
+            of each overlap (:func:`pdr.smooth.api.windowed_start`): on walks of more than
+            about 15 minutes the whole walk's system is too ill-conditioned in float64 for LM
+            to make its way from the strapdown start (docs/performance.md, Long walks).
+        start_overlap_s: s, the overlap of consecutive windows.
     """
 
     gravity: float = 9.81
     weak_ratio: float = 0.1
     time_stamps: TimeStamps = "actual"
     initial: InitialGuess = "strapdown"
+    start_window_s: float = 600.0
+    start_overlap_s: float = 60.0
     sensors: SensorNoise = field(default_factory=SensorNoise)
     dynamics: DynamicsNoise = field(default_factory=DynamicsNoise)
     stance: StanceModel = field(default_factory=StanceModel)
@@ -244,3 +261,8 @@ class SmootherConfig:
         _check_positive(self)
         _check_choice("time_stamps", self.time_stamps, ("actual", "regular"))
         _check_choice("initial", self.initial, ("strapdown", "ekf"))
+        if not self.start_overlap_s < self.start_window_s:
+            raise ValueError(
+                f"start_overlap_s ({self.start_overlap_s}) must be below start_window_s"
+                f" ({self.start_window_s})"
+            )

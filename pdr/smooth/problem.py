@@ -45,20 +45,22 @@ a nearby problem); the sums are what must be wide (tests/unit/smooth/test_float3
 Memory model (bytes per node of the batch, n = 18 + 6K tangent dimensions; the system is float64
 for a float32 state too):
 
-* the system ``diag`` + ``sub``: ``2 n² · 8`` (28 KB at K = 4, n = 42; 706 KB at K = 32,
-  n = 210), allocated once and refilled by every later linearization;
-* the LM factor: ``"seq"`` factors in place (0 extra), ``"cr"`` about ``2 n² · 8`` more;
-  the marginals factor the final system in place (``"seq"``) and keep ``n + 9`` values;
+* the system: ``diag`` ``n² · 8`` and ``sub`` by its structure (:class:`SubBlocks`: the
+  18 × 18 body block and the 6K bias diagonal) ``(18² + 6K) · 8``: 16.9 KB at K = 4 (n = 42;
+  dense sub-diagonal blocks took 28 KB), 357 KB at K = 32 (n = 210; dense 706 KB); allocated
+  once and refilled by every later linearization;
+* the LM factor: ``"seq"`` factors ``diag`` in place and reads ``sub`` (0 extra), ``"cr"``
+  expands ``sub`` and keeps about ``2 n² · 8`` more; the marginals factor the final system in
+  place (``"seq"``) and keep ``n + 9`` values;
 * the constant factors' ``JᵀJ`` (compact, a few hundred to a few thousand values) and the
   cached Jacobians of the linear factors (about ``0.5 K`` KB);
-* transient, one factor at a time: the accelerometer's Jacobian, weighted copy and products
-  (own × shared rows, the node's shared × shared block), ``(K · (45 + 45 + 36) + 144) · 8``
-  ≈ ``1 K + 1`` KB.
+* transient: the rows of one part of one factor (``chunk_nodes`` rows, e.g. 4,096 nodes of
+  the accelerometer at K = 4: its Jacobian, weighted copy and products, ≈ ``1 K + 1`` KB per
+  node of the part).
 
-Peak ≈ ``2 n² · 8 + 2 K`` KB per node with ``"seq"`` (+ ``2 n² · 8`` with ``"cr"``) plus
-~0.4 GB of torch and the walk itself. Measured peak RSS of a whole ``smooth`` (``"seq"``, the
-CPU default; before the assembly by slices, whose transients are smaller): K = 4, 20,654 nodes:
-1.9 GB; K = 32, 8,557 nodes: 8.2 GB (≈ 0.96 MB per node).
+Peak ≈ ``(n² + 18² + 6K) · 8 + 2 K`` KB per node with ``"seq"`` plus ~0.4 GB of torch and the
+walk itself; measured (``pdr bench``, docs/performance.md): K = 4, the 10-minute walk
+(119,845 nodes); K = 32, a 40 s walk (7,901 nodes).
 """
 
 from __future__ import annotations
@@ -72,9 +74,17 @@ import torch
 
 from pdr.data.walk import WalkBatch
 from pdr.smooth import factors as F
+from pdr.smooth.blocktri import SubBlocks
 from pdr.smooth.config import Robust, SmootherConfig, SolverOptions
 from pdr.smooth.device import sync
-from pdr.smooth.state import SENSOR_VARIABLES, SmootherState, perturb, tangent_dim, tangent_index
+from pdr.smooth.state import (
+    BODY_VARIABLES,
+    SENSOR_VARIABLES,
+    SmootherState,
+    perturb,
+    tangent_dim,
+    tangent_index,
+)
 
 Tensor = torch.Tensor
 
@@ -127,6 +137,19 @@ class Factor:
 
 
 @dataclass(frozen=True)
+class _Part:
+    """Rows of a factor evaluated and assembled together (bounding the linearization's memory).
+
+    Either whole walks ``walks`` (every node of the factor's span), or one walk's ``nodes``;
+    ``rows`` are their rows of the factor's data (contiguous: rows are walk-major).
+    """
+
+    walks: slice
+    nodes: slice
+    rows: slice
+
+
+@dataclass(frozen=True)
 class _Run:
     """Jacobian columns ``cols`` of a factor that enter tangent entries ``rows`` of node k + offset.
 
@@ -147,13 +170,14 @@ class Linearization:
     Attributes:
         cost: ``(B,)`` ½ Σ ρ(‖r‖²) per walk.
         diag: ``(B, N, n, n)`` diagonal blocks of JᵀJ (identity on padded nodes).
-        sub: ``(B, N-1, n, n)`` blocks ``H[k+1, k]``.
+        sub: the blocks ``H[k+1, k]`` by their structure (:class:`SubBlocks`: the 18 × 18 body
+            block and the diagonal of the biases).
         grad: ``(B, N, n)`` Jᵀr.
     """
 
     cost: Tensor
     diag: Tensor
-    sub: Tensor
+    sub: SubBlocks
     grad: Tensor
 
 
@@ -190,11 +214,13 @@ class Problem:
         self.robust = robust
         self.chunk = chunk
         self.timings = {"residuals_jacobians": 0.0, "assembly": 0.0}
-        self._jac_cache: dict[int, Tensor] = {}
+        self._jac_cache: dict[tuple[int, int], Tensor] = {}
         self._layout = [self._runs(f) for f in factors]
+        self._parts = [self._split(f) for f in factors]
         robust_on = robust.loss != "none"
         self._constant = [f.linear and not (f.robust and robust_on) for f in factors]
-        # JᵀJ of the constant factors, diag and sub: (index (n²,), values (B, N', E + 1))
+        # JᵀJ of the constant factors, diag, sub.lead and sub.diagonal: (index (E',),
+        # values (B, N', E + 1)), see _compact
         self._constant_jtj: list[tuple[Tensor, Tensor]] | None = None
 
     # ---- evaluation -------------------------------------------------------------------------
@@ -202,28 +228,43 @@ class Problem:
     def _span_nodes(self, f: Factor) -> int:
         return {"node": self.nodes, "pair": self.nodes - 1, "first": 1}[f.span]
 
-    def _values(self, f: Factor, state: SmootherState) -> list[Tensor]:
-        """Variables of ``f`` as ``(M, d)`` rows."""
-        m = self._span_nodes(f)
+    def _split(self, f: Factor) -> list[_Part]:
+        """``f``'s rows in parts of at most ``chunk`` rows (or one node's rows), walk-major."""
+        b, m, s = self.batch, self._span_nodes(f), self._sensors(f)
+        per_walk = m * s
+        if per_walk <= self.chunk:
+            step = max(1, self.chunk // max(per_walk, 1))
+            return [_Part(slice(w, min(w + step, b)), slice(0, m),
+                          slice(w * per_walk, min(w + step, b) * per_walk))
+                    for w in range(0, b, step)]  # fmt: skip
+        step = max(1, self.chunk // s)
+        return [_Part(slice(w, w + 1), slice(lo, min(lo + step, m)),
+                      slice(w * per_walk + lo * s, w * per_walk + min(lo + step, m) * s))
+                for w in range(b) for lo in range(0, m, step)]  # fmt: skip
+
+    def _values(self, f: Factor, state: SmootherState, part: _Part | None = None) -> list[Tensor]:
+        """Variables of ``f`` as ``(M, d)`` rows (of ``part``; None: every row)."""
+        walks, nodes = (part.walks, part.nodes) if part else (slice(None), slice(0, None))
+        stop = self._span_nodes(f) if nodes.stop is None else nodes.stop
         out = []
         for ref in f.variables:
-            v = state.variable(ref.name)[:, ref.offset : ref.offset + m]
+            v = state.variable(ref.name)[walks, ref.offset + nodes.start : ref.offset + stop]
             if f.per_sensor and ref.name not in SENSOR_VARIABLES:
                 v = v[:, :, None].expand(-1, -1, self.n_sensors, -1)
             out.append(v.reshape(-1, v.shape[-1]))
         return out
 
-    def _loss(self, f: Factor, r: Tensor) -> tuple[Tensor, Tensor]:
-        """``(ρ, ρ')`` per block of ``f``'s weighted residual ``r`` (``ρ = ‖r‖²`` if not robust)."""
+    def _loss(self, f: Factor, r: Tensor, weight: Tensor) -> tuple[Tensor, Tensor]:
+        """``(ρ, ρ')`` per block of ``f``'s rows ``r`` with weights ``weight`` (ρ = ‖W r‖²)."""
         loss = self.robust.loss if f.robust else "none"
-        return _robust(loss, self.robust.scale, (r * f.weight).square().sum(-1))
+        return _robust(loss, self.robust.scale, (r * weight).square().sum(-1))
 
-    def _blocks(self, f: Factor, r: Tensor) -> tuple[Tensor, Tensor]:
+    def _blocks(self, f: Factor, r: Tensor, weight: Tensor) -> tuple[Tensor, Tensor]:
         """Per-row weights (incl. IRLS) and per-block cost terms ρ for weighted residuals."""
-        rho, drho = self._loss(f, r)
+        rho, drho = self._loss(f, r, weight)
         if f.robust and self.robust.loss != "none":
-            return f.weight * torch.sqrt(drho)[:, None], rho
-        return f.weight, rho
+            return weight * torch.sqrt(drho)[:, None], rho
+        return weight, rho
 
     def robust_weights(self, state: SmootherState) -> dict[str, tuple[Tensor, Tensor]]:
         """IRLS weight ``ρ'(‖r‖²)`` of every block of the robust factors, per walk.
@@ -238,7 +279,7 @@ class Problem:
         out = {}
         for f in self.factors:
             if f.robust:
-                _, drho = self._loss(f, self._residual(f, state))
+                _, drho = self._loss(f, self._residual(f, state), f.weight)
                 active = (f.weight != 0).any(-1)
                 out[f.name] = (drho.reshape(self.batch, -1), active.reshape(self.batch, -1))
         return out
@@ -250,43 +291,26 @@ class Problem:
         """``(B,)`` float64 cost ½ Σ ρ(‖r‖²) per walk (non-finite where a residual is)."""
         total = torch.zeros(self.batch, dtype=SYSTEM_DTYPE, device=state.p_l.device)
         for f in self.factors:
-            _, rho = self._blocks(f, self._residual(f, state).to(SYSTEM_DTYPE))
+            _, rho = self._blocks(f, self._residual(f, state).to(SYSTEM_DTYPE), f.weight)
             total = total + 0.5 * rho.reshape(self.batch, -1).sum(-1)
         return total
 
-    def _jacobian(self, i: int, f: Factor, state: SmootherState) -> tuple[Tensor, Tensor]:
-        """Residual ``(M, R)`` and Jacobian ``(M, R, D)`` of factor ``i`` at ``state``.
+    def _jacobian(
+        self, i: int, f: Factor, state: SmootherState, part: _Part
+    ) -> tuple[Tensor, Tensor]:
+        """Residual ``(M', R)`` and Jacobian ``(M', R, D)`` of factor ``i``'s rows ``part``.
 
         A linear factor's Jacobian is computed once and cached.
         """
-        values = self._values(f, state)
-        if i in self._jac_cache:
-            return f.fn(*values, *f.data), self._jac_cache[i]
-        r, jac = self._rows_jacobian(f, values, analytic=True)
+        values = self._values(f, state, part)
+        data = [x[part.rows] for x in f.data]
+        key = (i, part.rows.start)
+        if key in self._jac_cache:
+            return f.fn(*values, *data), self._jac_cache[key]
+        r, jac = _rows_jacobian(f, values, data, analytic=True)
         if f.linear:
-            self._jac_cache[i] = jac
+            self._jac_cache[key] = jac
         return r, jac
-
-    def _rows_jacobian(
-        self, f: Factor, values: list[Tensor], analytic: bool
-    ) -> tuple[Tensor, Tensor]:
-        """Residual ``(M, R)`` and Jacobian ``(M, R, D)`` of ``f`` (no cache), by ``chunk`` rows.
-
-        ``values`` are its variables' rows (:meth:`_values`); the Jacobian is with respect to the
-        tangent perturbation of each variable: ``f.jacobian`` where ``analytic`` and ``f`` has
-        one, else :func:`_autograd_jacobian`.
-        """
-        if analytic and f.jacobian is not None:
-            jac_fn = f.jacobian
-        else:
-            jac_fn = functools.partial(_autograd_jacobian, f)
-        rs, js = [], []
-        m = values[0].shape[0]
-        for s in range(0, m, self.chunk):
-            r, jac = jac_fn(*(x[s : s + self.chunk] for x in (*values, *f.data)))
-            rs.append(r)
-            js.append(jac)
-        return (rs[0], js[0]) if len(rs) == 1 else (torch.cat(rs), torch.cat(js))
 
     def jacobian_product(
         self, i: int, state: SmootherState, vectors: Tensor
@@ -298,17 +322,47 @@ class Problem:
         :meth:`linearize`). Row weights do not enter.
         """
         f = self.factors[i]
-        m, s = self._span_nodes(f), self._sensors(f)
-        r, jac = (x.to(vectors.dtype) for x in self._jacobian(i, f, state))
-        cols = vectors.new_empty(self.batch, m, s, jac.shape[-1])
+        rs, products = [], []
+        for part in self._parts[i]:
+            r, jac = (x.to(vectors.dtype) for x in self._jacobian(i, f, state, part))
+            rs.append(r)
+            products.append(self._part_product(i, part, jac, vectors))
+        if not rs:  # no rows (a pair factor of one-node walks)
+            empty = vectors.new_empty(0, f.weight.shape[-1])
+            return empty, empty
+        return torch.cat(rs), torch.cat(products)
+
+    def normal_product(self, state: SmootherState, vectors: Tensor) -> Tensor:
+        """``H v`` for the Gauss-Newton matrix ``H`` that :meth:`linearize` assembles at ``state``.
+
+        Matrix-free, ``(B, N, n)`` float64 (IRLS weights included, identity on padded nodes):
+        each factor's ``Jᵀ W² (J v)``, scattered as the gradient is. For refining a step after
+        the factorization has overwritten ``H`` (:mod:`pdr.smooth.solver`).
+        """
+        v = vectors.to(SYSTEM_DTYPE)
+        out = torch.zeros_like(v)
+        for i, f in enumerate(self.factors):
+            for part in self._parts[i]:
+                r, jac = (x.to(SYSTEM_DTYPE) for x in self._jacobian(i, f, state, part))
+                w, _ = self._blocks(f, r, f.weight[part.rows])
+                jv = self._part_product(i, part, jac, v)
+                self._assemble(i, part, jac, w * w * jv, None, None, out)
+        out[~self.mask] = v[~self.mask]
+        return out
+
+    def _part_product(self, i: int, part: _Part, jac: Tensor, vectors: Tensor) -> Tensor:
+        """``J v (M', R)`` of factor ``i``'s rows ``part``: Jacobian ``jac``, ``v (B, N, n)``."""
         shared, own = self._layout[i]
+        s = self._sensors(self.factors[i])
+        lo, m = part.nodes.start, part.nodes.stop - part.nodes.start
+        v = vectors[part.walks]
+        cols = vectors.new_empty(v.shape[0], m, s, jac.shape[-1])
         for run in shared:
-            cols[..., run.cols] = vectors[:, run.offset : run.offset + m, None, run.rows]
+            cols[..., run.cols] = v[:, lo + run.offset : lo + run.offset + m, None, run.rows]
         for run in own:
-            cols[..., run.cols] = vectors[:, run.offset : run.offset + m, run.rows].unflatten(
-                -1, (s, 3)
-            )
-        return r, torch.einsum("mrd,md->mr", jac, cols.reshape(-1, jac.shape[-1]))
+            cols[..., run.cols] = v[:, lo + run.offset : lo + run.offset + m, run.rows]\
+                .unflatten(-1, (s, 3))  # fmt: skip
+        return torch.einsum("mrd,md->mr", jac, cols.reshape(-1, jac.shape[-1]))
 
     # ---- assembly ---------------------------------------------------------------------------
 
@@ -337,31 +391,26 @@ class Problem:
                 shared.append(_Run(ref.offset, slice(t, t + 3), slice(c, c + 3)))
         return shared, own
 
-    @staticmethod
-    def _block(diag: Tensor, sub: Tensor, a: int, b: int, m: int) -> Tensor | None:
-        """Blocks ``H[k + a, k + b]`` for ``k < m`` (a view), None for (0, 1): not stored."""
-        if a == b:
-            return diag[:, a : a + m]
-        return sub[:, :m] if (a, b) == (1, 0) else None
-
     def _assemble(
         self,
         i: int,
+        part: _Part,
         jw: Tensor,
         rw: Tensor | None,
         diag: Tensor | None,
-        sub: Tensor | None,
+        sub: SubBlocks | None,
         grad: Tensor | None,
     ) -> None:
-        """Add factor ``i``'s ``JᵀJ`` into ``diag``, ``sub`` and its ``Jᵀr`` into ``grad``.
+        """Add ``JᵀJ`` of factor ``i``'s rows ``part`` to ``diag``, ``sub``, ``Jᵀr`` to ``grad``.
 
         Args:
             i: the factor.
-            jw: ``(M, R, D)`` its weighted Jacobian rows ``W J``.
-            rw: ``(M, R)`` its weighted residual rows ``W r``, read for ``grad`` only (without
-                ``diag``, ``J`` and ``W² r`` give the same ``Jᵀr``).
+            part: its rows.
+            jw: ``(M', R, D)`` their weighted Jacobian rows ``W J``.
+            rw: ``(M', R)`` their weighted residual rows ``W r``, read for ``grad`` only
+                (without ``diag``, ``J`` and ``W² r`` give the same ``Jᵀr``).
             diag: ``(B, N, n, n)`` diagonal blocks; None: no ``JᵀJ``.
-            sub: ``(B, N-1, n, n)`` blocks ``H[k+1, k]`` (None with ``diag``).
+            sub: the blocks ``H[k+1, k]`` (None with ``diag``).
             grad: ``(B, N, n)``; None: no ``Jᵀr``.
 
         Shared × shared: one product per node over its S·R rows; own × shared: the rows
@@ -369,16 +418,22 @@ class Problem:
         meets only its own sensor). Each block lands on a slice of the system (module docstring).
         """
         f = self.factors[i]
-        b, m, s = self.batch, self._span_nodes(f), self._sensors(f)
+        walks, lo, s = part.walks, part.nodes.start, self._sensors(f)
+        m = part.nodes.stop - lo
         shared, own = self._layout[i]
-        rows = jw.view(b, m, s, *jw.shape[1:])  # (B, m, S, R, D)
+        rows = jw.view(-1, m, s, *jw.shape[1:])  # (B', m, S, R, D)
+        b = rows.shape[0]
 
         def add(a: _Run, c: _Run, values: Tensor, diagonal: bool = False) -> None:
             """``values`` into the blocks H[k + a.offset, k + c.offset], rows a, columns c."""
-            block = self._block(diag, sub, a.offset, c.offset, m)
-            if block is not None:
-                block = block[..., a.rows, c.rows]
-                (block.diagonal(dim1=-2, dim2=-1) if diagonal else block).add_(values)
+            if a.offset == c.offset:
+                block = diag[walks, lo + a.offset : lo + a.offset + m][..., a.rows, c.rows]
+            elif (a.offset, c.offset) == (1, 0):
+                block = _sub_part(sub, walks, slice(lo, lo + m), a.rows, c.rows, diagonal, f.name)
+                diagonal = diagonal and block.dim() == 4  # a lead block, not bias entries
+            else:
+                return  # H[k, k+1] = H[k+1, k]ᵀ: not stored
+            (block.diagonal(dim1=-2, dim2=-1) if diagonal else block).add_(values)
 
         if shared:
             js = rows[..., : shared[-1].cols.stop]  # (B, m, S, R, Ds)
@@ -391,11 +446,12 @@ class Problem:
             if grad is not None:
                 g = torch.bmm(rw.reshape(b * m, 1, -1), flat).view(b, m, -1)
                 for p in shared:
-                    grad[:, p.offset : p.offset + m, p.rows].add_(g[..., p.cols])
+                    grad[walks, lo + p.offset : lo + p.offset + m, p.rows].add_(g[..., p.cols])
         for u in own:
             d = rows[..., u.cols].diagonal(dim1=-2, dim2=-1)  # (B, m, S, 3)
             if grad is not None:
-                grad[:, u.offset : u.offset + m, u.rows].add_((d * rw.view(d.shape)).flatten(2))
+                own_grad = (d * rw.view(d.shape)).flatten(2)
+                grad[walks, lo + u.offset : lo + u.offset + m, u.rows].add_(own_grad)
             if diag is None:
                 continue
             if shared:
@@ -413,7 +469,7 @@ class Problem:
         E + 1)`` with a zero last column, and later gathered into every entry (one pass over
         the blocks, no separate zeroing).
         """
-        blocks = [x.view(*x.shape[:2], self.n * self.n) for x in (diag, sub)]
+        blocks = [diag.flatten(2), sub.lead.flatten(2), sub.diagonal]
         if self._constant_jtj is not None:
             for x, (index, values) in zip(blocks, self._constant_jtj, strict=True):
                 torch.gather(values, 2, index.expand_as(x), out=x)
@@ -421,10 +477,12 @@ class Problem:
         for x in blocks:
             x.zero_()
         for i, f in enumerate(self.factors):
-            if self._constant[i]:
-                _, jac = self._jacobian(i, f, state)
-                jw = jac.to(SYSTEM_DTYPE) * f.weight[..., None]
-                self._assemble(i, jw, None, diag, sub, None)
+            if not self._constant[i]:
+                continue
+            for part in self._parts[i]:
+                _, jac = self._jacobian(i, f, state, part)
+                jw = jac.to(SYSTEM_DTYPE) * f.weight[part.rows][..., None]
+                self._assemble(i, part, jw, None, diag, sub, None)
         self._constant_jtj = [_compact(x) for x in blocks]
 
     def linearize(self, state: SmootherState, reuse: Linearization | None = None) -> Linearization:
@@ -444,32 +502,56 @@ class Problem:
             del reuse
         else:
             diag = torch.empty(b, num, n, n, dtype=dtype, device=device)
-            sub = torch.empty(b, max(num - 1, 0), n, n, dtype=dtype, device=device)
+            m, pairs = 3 * len(BODY_VARIABLES), max(num - 1, 0)
+            lead = torch.empty(b, pairs, m, m, dtype=dtype, device=device)
+            sub = SubBlocks(lead, torch.empty(b, pairs, n - m, dtype=dtype, device=device))
         self._constant_system(state, diag, sub)
         self.timings["assembly"] += time.perf_counter() - t0
         grad = torch.zeros(b, num, n, dtype=dtype, device=device)
         cost = torch.zeros(b, dtype=dtype, device=device)
         for i, f in enumerate(self.factors):
-            t0 = time.perf_counter()
-            r, jac = (x.to(dtype) for x in self._jacobian(i, f, state))
-            w, rho = self._blocks(f, r)
-            cost = cost + 0.5 * rho.reshape(b, -1).sum(-1)
-            rw = r * w
-            sync(device)
-            t1 = time.perf_counter()
-            if self._constant[i]:  # Jᵀr only: (W J)ᵀ (W r) = Jᵀ (W² r)
-                self._assemble(i, jac, rw * w, None, None, grad)
-            else:
-                self._assemble(i, jac * w[..., None], rw, diag, sub, grad)
-            sync(device)
-            self.timings["residuals_jacobians"] += t1 - t0
-            self.timings["assembly"] += time.perf_counter() - t1
+            for part in self._parts[i]:
+                t0 = time.perf_counter()
+                r, jac = (x.to(dtype) for x in self._jacobian(i, f, state, part))
+                w, rho = self._blocks(f, r, f.weight[part.rows])
+                walks = part.walks.stop - part.walks.start
+                cost[part.walks] += 0.5 * rho.reshape(walks, -1).sum(-1)
+                rw = r * w
+                sync(device)
+                t1 = time.perf_counter()
+                if self._constant[i]:  # Jᵀr only: (W J)ᵀ (W r) = Jᵀ (W² r)
+                    self._assemble(i, part, jac, rw * w, None, None, grad)
+                else:
+                    self._assemble(i, part, jac * w[..., None], rw, diag, sub, grad)
+                sync(device)
+                self.timings["residuals_jacobians"] += t1 - t0
+                self.timings["assembly"] += time.perf_counter() - t1
         diag[~self.mask] = torch.eye(n, dtype=dtype, device=device)  # padded nodes: H = I
         return Linearization(cost, diag, sub, grad)
 
 
+def _sub_part(
+    sub: SubBlocks, walks: slice, nodes: slice, rows: slice, cols: slice, diagonal: bool, name: str
+) -> Tensor:
+    """Entries ``rows``, ``cols`` of the blocks ``H[k+1, k]`` (``walks``, ``k`` in ``nodes``).
+
+    A view of ``sub``: a diagonal part of the biases is ``(B', m, len)`` (its entries), any
+    other is a block of ``sub.lead``. Entries outside the structure of :class:`SubBlocks` raise.
+    """
+    body = sub.lead.shape[-1]
+    if rows.stop <= body and cols.stop <= body:
+        return sub.lead[walks, nodes][..., rows, cols]
+    if diagonal and rows == cols and rows.start >= body:
+        return sub.diagonal[walks, nodes, rows.start - body : rows.stop - body]
+    raise ValueError(
+        f"factor {name} couples tangent entries {rows.start}:{rows.stop} and {cols.start}:"
+        f"{cols.stop} of consecutive nodes: not in the structure of the system's sub-diagonal"
+        " blocks (body with body, each bias with itself)"
+    )
+
+
 def _compact(x: Tensor) -> tuple[Tensor, Tensor]:
-    """``(index (n²,), values (B, N', E + 1))`` of flat blocks ``x (B, N', n²)``.
+    """``(index (E',), values (B, N', E + 1))`` of flat blocks ``x (B, N', E')``.
 
     ``values``: the E entries non-zero at some node, then 0; ``index``: each entry's column in
     ``values`` (E where zero everywhere). Scanned by chunks of nodes (no full-size temporary).
@@ -728,6 +810,19 @@ def build_problem(
     return Problem(factors, mask, k, config.robust, config.solver.chunk_nodes)
 
 
+def _rows_jacobian(
+    f: Factor, values: list[Tensor], data: list[Tensor], analytic: bool
+) -> tuple[Tensor, Tensor]:
+    """Residual ``(M, R)`` and Jacobian ``(M, R, D)`` of ``f`` at rows ``values``, ``data``.
+
+    The Jacobian is with respect to the tangent perturbation of each variable: ``f.jacobian``
+    where ``analytic`` and ``f`` has one, else :func:`_autograd_jacobian`.
+    """
+    if analytic and f.jacobian is not None:
+        return f.jacobian(*values, *data)
+    return _autograd_jacobian(f, *values, *data)
+
+
 def _autograd_jacobian(f: Factor, *args: Tensor) -> tuple[Tensor, Tensor]:
     """Residual ``(M, R)`` and Jacobian ``(M, R, D)`` of ``f`` by reverse-mode autograd.
 
@@ -837,7 +932,7 @@ def check_jacobians(
     out = []
     for f, (_, own) in zip(target.factors, target._layout, strict=True):
         values = target._values(f, state)
-        r, jac = target._rows_jacobian(f, values, analytic=False)
+        r, jac = _rows_jacobian(f, values, list(f.data), analytic=False)
         fd = _central_differences(f, values, eps)
         if jac.numel() == 0:  # no rows (a pair factor of one-node walks)
             out.append(JacobianCheck(f.name, 0.0, 0.0, True))
@@ -845,7 +940,7 @@ def check_jacobians(
         jacs = [jac]
         errors = []
         if f.jacobian is not None:
-            r_a, jac_a = target._rows_jacobian(f, values, analytic=True)
+            r_a, jac_a = _rows_jacobian(f, values, list(f.data), analytic=True)
             jacs.append(jac_a)
             errors.append(r_a - r)
         for j in jacs:

@@ -12,7 +12,12 @@ from pdr.data.walk import to_batch
 from pdr.geometry.quaternion import quat_mul, quat_normalize, so3_exp
 from pdr.smooth import factors as F
 from pdr.smooth.config import SmootherConfig
-from pdr.smooth.problem import _central_differences, build_problem, check_jacobians
+from pdr.smooth.problem import (
+    _central_differences,
+    _rows_jacobian,
+    build_problem,
+    check_jacobians,
+)
 from pdr.smooth.state import SmootherState
 
 HOOKED = {"gyroscope", "accelerometer", "orientation", "prior_orientation"}
@@ -63,8 +68,8 @@ def test_analytic_jacobians_equal_autograd_and_central_differences(truth, array,
         if f.jacobian is None:
             continue
         values = problem._values(f, x)
-        r_ref, j_ref = problem._rows_jacobian(f, values, analytic=False)
-        r, jac = problem._rows_jacobian(f, values, analytic=True)
+        r_ref, j_ref = _rows_jacobian(f, values, list(f.data), analytic=False)
+        r, jac = _rows_jacobian(f, values, list(f.data), analytic=True)
         assert jac.dtype == dtype and jac.shape == j_ref.shape, f.name
         assert torch.equal(r, f.fn(*values, *f.data)), f.name  # the residual fn gives
         scale = float(j_ref.abs().max().clamp(min=1.0))
@@ -106,4 +111,6 @@ def test_linearization_is_the_same_with_autograd_jacobians(truth, array, dtype):
     a, b = problem.linearize(x), plain.linearize(x)
     for name in ("cost", "diag", "sub", "grad"):
         u, v = getattr(a, name), getattr(b, name)
+        if name == "sub":
+            u, v = u.dense(), v.dense()
         assert float((u - v).abs().max()) <= RTOL[dtype] * float(v.abs().max()), name

@@ -3,6 +3,7 @@ import torch
 
 from pdr.errors import ConfigError
 from pdr.smooth.blocktri import (
+    SubBlocks,
     blocktri_cholesky,
     blocktri_inverse_diag,
     blocktri_solve,
@@ -96,7 +97,8 @@ def test_sequential_factor_in_place_equals_the_copy():
     ref = blocktri_cholesky(diag, sub, "seq")
     d2, s2 = diag.clone(), sub.clone()
     inplace = blocktri_cholesky(d2, s2, "seq", overwrite=True)
-    assert inplace.r.data_ptr() == d2.data_ptr() and inplace.e.data_ptr() == s2.data_ptr()
+    assert inplace.r.data_ptr() == d2.data_ptr() and inplace.sub.lead.data_ptr() == s2.data_ptr()
+    assert torch.equal(s2, sub)  # the sub-diagonal blocks are never written
     assert torch.equal(inplace.solve(rhs), ref.solve(rhs))
     d3, s3 = diag.clone(), sub.clone()
     blocktri_cholesky(d3, s3, "cr", overwrite=True)
@@ -189,3 +191,51 @@ def test_mismatched_shapes_raise(method):
     diag, sub, _ = random_blocktri(2, 5, 3, torch.float64)
     with pytest.raises(ValueError, match="do not match"):
         blocktri_cholesky(diag, sub[:, :3], method)
+
+
+def structured_blocktri(b, num, m, rest, seed=0):
+    """A random SPD H whose sub-diagonal blocks have the smoother's structure (SubBlocks)."""
+    gen = torch.Generator().manual_seed(seed)
+    n = m + rest
+    diag, _, rhs = random_blocktri(b, num, n, torch.float64, seed=seed)
+    lead = 0.3 * torch.randn(b, num - 1, m, m, generator=gen, dtype=torch.float64) / m
+    diagonal = 0.3 * torch.randn(b, num - 1, rest, generator=gen, dtype=torch.float64)
+    return diag, SubBlocks(lead, diagonal), rhs
+
+
+def test_sub_blocks_expand_to_their_structure():
+    _, sub, _ = structured_blocktri(2, 4, 3, 2)
+    full = sub.dense()
+    assert full.shape == (2, 3, 5, 5) and sub.n == 5
+    assert torch.equal(full[..., :3, :3], sub.lead)
+    assert torch.equal(full[..., 3:, 3:], torch.diag_embed(sub.diagonal))
+    assert (full[..., :3, 3:] == 0).all() and (full[..., 3:, :3] == 0).all()
+    plain = torch.ones(1, 2, 4, 4)
+    assert SubBlocks.of(plain).dense() is plain and SubBlocks.of(sub) is sub
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize(("num", "m", "rest"), [(1, 3, 2), (2, 2, 1), (9, 4, 3), (17, 3, 0)])
+def test_structured_sub_blocks_equal_the_dense_ones(num, m, rest, method):
+    diag, sub, rhs = structured_blocktri(3, num, m, rest, seed=num + m)
+    full = sub.dense()
+    h = dense(diag, full)
+    assert torch.linalg.eigvalsh(h).min() > 0
+    factor = blocktri_cholesky(diag, sub, method)
+    ref = torch.linalg.solve(h, rhs.reshape(3, -1)).reshape(rhs.shape)
+    assert rel_err(factor.solve(rhs), ref) < TOL[torch.float64]
+    inv = torch.linalg.inv(h).reshape(3, num, m + rest, num, m + rest)
+    idx = torch.arange(num)
+    inv_diag, inv_sub = factor.inverse_blocks()
+    assert rel_err(inv_diag, inv[:, idx, :, idx].transpose(0, 1)) < TOL[torch.float64]
+    if num > 1:
+        assert rel_err(inv_sub, inv[:, idx[1:], :, idx[:-1]].transpose(0, 1)) < TOL[torch.float64]
+    var, _ = factor.marginal_variances(slice(0, 1))
+    torch.testing.assert_close(var, inv_diag.diagonal(dim1=-2, dim2=-1), rtol=1e-13, atol=0)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_structured_sub_blocks_of_the_wrong_shape_raise(method):
+    diag, sub, _ = structured_blocktri(2, 5, 3, 2)
+    with pytest.raises(ValueError, match="do not match"):
+        blocktri_cholesky(diag, SubBlocks(sub.lead, sub.diagonal[..., :1]), method)

@@ -103,8 +103,8 @@ def test_linear_factor_jacobians_are_state_independent(truth, array):
     )
     other = _random_state(walk.n_samples, array.n_sensors, torch.Generator().manual_seed(5), 1.0)
     for i, f in enumerate(problem.factors):
-        if f.linear:
-            _, j1 = problem._jacobian(i, f, state)
+        for part in problem._parts[i] if f.linear else []:
+            _, j1 = problem._jacobian(i, f, state, part)
             problem._jac_cache.clear()
-            _, j2 = problem._jacobian(i, f, other)
+            _, j2 = problem._jacobian(i, f, other, part)
             assert torch.allclose(j1, j2, atol=1e-12), f.name

@@ -11,8 +11,9 @@ from torch.func import jacfwd
 
 from pdr.data.walk import to_batch
 from pdr.geometry.quaternion import quat_mul, quat_normalize, quat_to_matrix, so3_exp
+from pdr.smooth.blocktri import SubBlocks
 from pdr.smooth.config import Robust, SmootherConfig, SolverOptions, StanceModel
-from pdr.smooth.problem import Factor, Problem, VarRef, build_problem, check_jacobians
+from pdr.smooth.problem import Factor, Problem, VarRef, _sub_part, build_problem, check_jacobians
 from pdr.smooth.state import SmootherState
 
 
@@ -24,7 +25,7 @@ def _dense(problem: Problem, x: SmootherState) -> tuple[torch.Tensor, ...]:
     weights = []
     for f in problem.factors:
         r = f.fn(*problem._values(f, x), *f.data)
-        weights.append(problem._blocks(f, r)[0])
+        weights.append(problem._blocks(f, r, f.weight)[0])
 
     def residuals(delta):
         moved = x.retract(delta)
@@ -46,6 +47,7 @@ def _check(lin, h: torch.Tensor, grad: torch.Tensor, mask: torch.Tensor) -> None
     b, num, n = grad.shape
     scale = float(h.abs().max())
     eye = torch.eye(n, dtype=torch.float64)
+    sub = lin.sub.dense()
     for w in range(b):
         for k in range(num):
             if mask[w, k]:
@@ -55,7 +57,7 @@ def _check(lin, h: torch.Tensor, grad: torch.Tensor, mask: torch.Tensor) -> None
                 assert torch.equal(lin.diag[w, k], eye), (w, k)
             if k + 1 < num:
                 want = h[w, k + 1, :, w, k]
-                assert torch.allclose(lin.sub[w, k], want, rtol=0, atol=1e-10 * scale), (w, k)
+                assert torch.allclose(sub[w, k], want, rtol=0, atol=1e-10 * scale), (w, k)
     gmax = float(grad.abs().max())
     assert torch.allclose(lin.grad, grad, rtol=0, atol=1e-10 * gmax)
 
@@ -85,9 +87,16 @@ def test_blocks_equal_the_dense_normal_equations(truth, array):
     assert float(far.max()) == 0.0  # block-tridiagonal
 
 
-@pytest.mark.parametrize("robust", ["none", "huber"])
-def test_padded_batch_with_missing_readings_equals_the_dense_normal_equations(truth, array, robust):
-    """B = 2 walks of different lengths, NaN readings and a dropped sensor; robust: IRLS."""
+@pytest.mark.parametrize(
+    ("robust", "chunk"), [("none", 200_000), ("huber", 200_000), ("none", 5), ("huber", 13)]
+)
+def test_padded_batch_with_missing_readings_equals_the_dense_normal_equations(
+    truth, array, robust, chunk
+):
+    """B = 2 walks of different lengths, NaN readings and a dropped sensor; robust: IRLS.
+
+    ``chunk``: rows per part of the linearization, both walks at once or a few nodes of one.
+    """
     walk0, state0 = truth(array, n_steps=1, stance_len=4, swing_len=6)
     walk1, state1 = truth(array, n_steps=1, stance_len=3, swing_len=4, seed=1)
     walk0.gyr[2, 0] = np.nan
@@ -104,7 +113,9 @@ def test_padded_batch_with_missing_readings_equals_the_dense_normal_equations(tr
     state = SmootherState(**{name: pad(v, getattr(state1, name)) for name, v in fields.items()})
     x = _off_optimum(state, 2)
     cfg = SmootherConfig(
-        robust=Robust(loss=robust, scale=3.0, apply_to="all"), stance=StanceModel(height="equal")
+        robust=Robust(loss=robust, scale=3.0, apply_to="all"),
+        stance=StanceModel(height="equal"),
+        solver=SolverOptions(chunk_nodes=chunk),
     )
     g = torch.tensor([9.81, 9.81], dtype=torch.float64)
     problem = build_problem(batch, batch.stance.to(batch.t), g, x.q_lb[:, 0], cfg)
@@ -114,6 +125,11 @@ def test_padded_batch_with_missing_readings_equals_the_dense_normal_equations(tr
     h, grad, _ = _dense(problem, x)  # with the IRLS weights (not a cost: ρ is not ‖Wr‖²)
     assert float(h[0, :, :, 1].abs().max()) == 0.0  # walks do not meet
     _check(lin, h, grad, batch.mask)
+    # the matrix-free H v of step refinement: the same H (identity on padded nodes)
+    v = torch.randn(grad.shape, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    want = torch.einsum("aknblm,blm->akn", h, v) + v * ~batch.mask[..., None]
+    hv = problem.normal_product(x, v)
+    assert torch.allclose(hv, want, rtol=0, atol=1e-10 * float(want.abs().max()))
 
 
 def test_per_sensor_factors_need_diagonal_own_blocks(truth, array):
@@ -149,3 +165,17 @@ def test_per_sensor_factors_need_diagonal_own_blocks(truth, array):
     for wrong, message in ((misordered, "sensor variables last"), (one, "3 residuals")):
         with pytest.raises(ValueError, match=message):
             Problem([wrong], mask, k, Robust(), SolverOptions().chunk_nodes)
+
+
+def test_sub_diagonal_entries_outside_the_structure_raise():
+    """Body with body and each bias with itself fit SubBlocks; a body-bias coupling does not."""
+    sub = SubBlocks(torch.zeros(1, 4, 18, 18), torch.zeros(1, 4, 6))
+    assert _sub_part(sub, slice(0, 1), slice(0, 4), slice(3, 6), slice(0, 3), False, "f").shape == (
+        1, 4, 3, 3,
+    )  # fmt: skip
+    assert _sub_part(sub, slice(0, 1), slice(0, 4), slice(18, 21), slice(18, 21), True, "f").shape \
+        == (1, 4, 3)  # fmt: skip
+    with pytest.raises(ValueError, match="factor f couples tangent entries 18:21 and 0:3"):
+        _sub_part(sub, slice(0, 1), slice(0, 4), slice(18, 21), slice(0, 3), False, "f")
+    with pytest.raises(ValueError, match="not in the structure"):
+        _sub_part(sub, slice(0, 1), slice(0, 4), slice(18, 21), slice(18, 21), False, "f")

@@ -10,6 +10,7 @@ import torch
 
 from pdr.data.walk import to_batch
 from pdr.smooth.api import smooth, smooth_batch
+from pdr.smooth.blocktri import SubBlocks
 from pdr.smooth.config import (
     DynamicsNoise,
     Prior,
@@ -181,6 +182,23 @@ def test_linear_solver_and_threads_do_not_change_the_result(truth):
         assert torch.allclose(a, b, rtol=1e-7, atol=0), name
 
 
+@pytest.mark.parametrize("method", ["seq", "cr"])
+def test_refined_steps_reach_the_same_optimum(truth, array, method):
+    walk, state = truth(array, n_steps=2, stance_len=20, swing_len=30, seed=8)
+    x0 = _perturbed(state, 8)
+    outs = [
+        _solve(
+            [walk], x0, SmootherConfig(solver=SolverOptions(refine_steps=r, linear_solver=method))
+        )
+        for r in (0, 2)
+    ]
+    assert [o.status for o in outs] == [[Status.CONVERGED]] * 2
+    for name in ("p_l", "q_lb", "b_g", "b_a"):
+        a, b = (getattr(o.state, name) for o in outs)
+        assert torch.allclose(a, b, rtol=0, atol=1e-9), name
+    assert abs(outs[1].cost_history[0][-1] / outs[0].cost_history[0][-1] - 1) < 1e-9
+
+
 def test_rejected_step_rebuilds_the_factored_system(truth):
     # "seq" factors H in place; after an iteration without an accepted step (here a non-finite
     # trial cost, forced once) H is rebuilt at the same state: same path as "cr".
@@ -320,8 +338,8 @@ def test_marginals_match_the_dense_inverse(truth):
     for k in range(n):
         h[k * d : (k + 1) * d, k * d : (k + 1) * d] = lin.diag[0, k]
     for k in range(n - 1):
-        h[(k + 1) * d : (k + 2) * d, k * d : (k + 1) * d] = lin.sub[0, k]
-        h[k * d : (k + 1) * d, (k + 1) * d : (k + 2) * d] = lin.sub[0, k].T
+        h[(k + 1) * d : (k + 2) * d, k * d : (k + 1) * d] = lin.sub.dense()[0, k]
+        h[k * d : (k + 1) * d, (k + 1) * d : (k + 2) * d] = lin.sub.dense()[0, k].T
     cov = torch.linalg.inv(h).reshape(n, d, n, d).diagonal(dim1=0, dim2=2).permute(2, 0, 1)
     std_p = cov[:, 0:3, 0:3].diagonal(dim1=-2, dim2=-1).sqrt()
     assert torch.allclose(out.std.p_l[0], std_p, rtol=1e-6)
@@ -373,7 +391,7 @@ def test_nielsen_damping_follows_its_rule():
     lin = Linearization(
         cost=torch.ones(1, dtype=DT),
         diag=torch.diag(torch.tensor([4.0, 1e-9], dtype=DT))[None, None],
-        sub=torch.zeros(1, 0, 2, 2, dtype=DT),
+        sub=SubBlocks.of(torch.zeros(1, 0, 2, 2, dtype=DT)),
         grad=torch.zeros(1, 1, 2, dtype=DT),
     )
     assert damping.matrix(lin).tolist() == [[[4.0, options.min_diagonal]]]
