@@ -50,5 +50,4 @@ solver:                    # Levenberg-Marquardt, rules in pdr/smooth/solver.py
   min_diagonal: 1.0e-6
   chunk_nodes: 16384       # rows (nodes x sensors) linearized at a time (memory bound)
   linear_solver: auto      # auto (seq on CPU: in place, less memory; cr on GPU) | cr | seq
-  refine_steps: 0          # iterative refinement of each step (long walks: docs/performance.md)
   num_threads: 1           # torch CPU threads (0: torch's); small blocks: see docs/performance.md

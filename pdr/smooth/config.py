@@ -185,11 +185,6 @@ class SolverOptions:
             ``"cr"`` (cyclic reduction), ``"seq"`` (block Thomas) or ``"auto"``
             (:func:`pdr.smooth.blocktri.choose_method`: ``"seq"`` on CPU, ``"cr"`` on GPUs).
             The results agree to round-off.
-        refine_steps: iterative-refinement steps of each LM step (0: none): the residual
-            ``-g - (H + λD) δ`` by a matrix-free product with H, solved with the same factor
-            (one substitution and one pass over the factors each). For long walks, whose
-            weakly curved global modes (position, heading drift) the factorization's round-off
-            blurs; see docs/performance.md, Long walks.
         num_threads: torch CPU threads while smoothing (restored afterwards); 0 leaves torch's
             setting. The blocks are small (n = 18 + 6K): on a shared 2-core machine two
             threads made a 8,557-sample walk 9 times slower (123 s against 13.6 s wall,
@@ -206,16 +201,13 @@ class SolverOptions:
     min_diagonal: float = 1e-6
     chunk_nodes: int = 16_384
     linear_solver: LinearSolver = "auto"
-    refine_steps: int = 0
     num_threads: int = 1
 
     def __post_init__(self) -> None:
         _check_positive(self)
         _check_choice("damping", self.damping, ("marquardt", "identity"))
         _check_choice("linear_solver", self.linear_solver, ("auto", "cr", "seq"))
-        limits = (("max_iterations", 0), ("chunk_nodes", 1), ("refine_steps", 0),
-                  ("num_threads", 0))  # fmt: skip
-        for name, least in limits:
+        for name, least in (("max_iterations", 0), ("chunk_nodes", 1), ("num_threads", 0)):
             if getattr(self, name) < least:
                 raise ValueError(f"{name} must be >= {least}, got {getattr(self, name)}")
 

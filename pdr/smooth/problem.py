@@ -332,24 +332,6 @@ class Problem:
             return empty, empty
         return torch.cat(rs), torch.cat(products)
 
-    def normal_product(self, state: SmootherState, vectors: Tensor) -> Tensor:
-        """``H v`` for the Gauss-Newton matrix ``H`` that :meth:`linearize` assembles at ``state``.
-
-        Matrix-free, ``(B, N, n)`` float64 (IRLS weights included, identity on padded nodes):
-        each factor's ``Jᵀ W² (J v)``, scattered as the gradient is. For refining a step after
-        the factorization has overwritten ``H`` (:mod:`pdr.smooth.solver`).
-        """
-        v = vectors.to(SYSTEM_DTYPE)
-        out = torch.zeros_like(v)
-        for i, f in enumerate(self.factors):
-            for part in self._parts[i]:
-                r, jac = (x.to(SYSTEM_DTYPE) for x in self._jacobian(i, f, state, part))
-                w, _ = self._blocks(f, r, f.weight[part.rows])
-                jv = self._part_product(i, part, jac, v)
-                self._assemble(i, part, jac, w * w * jv, None, None, out)
-        out[~self.mask] = v[~self.mask]
-        return out
-
     def _part_product(self, i: int, part: _Part, jac: Tensor, vectors: Tensor) -> Tensor:
         """``J v (M', R)`` of factor ``i``'s rows ``part``: Jacobian ``jac``, ``v (B, N, n)``."""
         shared, own = self._layout[i]

@@ -27,11 +27,6 @@ Stopping rules per walk (F before, F' after a trial step; ‖·‖ Euclidean ove
 * failed: a non-finite cost at the start, or λ > ``max_damping`` after a rejected step
   (singular or diverging; this wins over an ftol met by that same step).
 
-With ``refine_steps`` > 0 each step δ is refined (iterative refinement in float64): δ += the
-solve of the residual ``-g - (H + λD) δ`` with the same factor, ``H δ`` by a matrix-free pass
-over the factors (:meth:`pdr.smooth.problem.Problem.normal_product`; the in-place factorization
-has overwritten H's diagonal blocks).
-
 ftol, xtol and gtol are raised to at least 10 ε of the state's dtype (ε = 2.2e-16 in float64,
 1.2e-7 in float32): below that the cost, the step and the gradient are round-off. The cost, H,
 g, the factorization and δ are float64 whatever the state's dtype
@@ -262,9 +257,6 @@ def levenberg_marquardt(
         lam = damping.lam  # the λ of this iteration's factor
         factor, delta = _damped_step(lin, lam, d, method)
         factored = method == "seq"
-        for _ in range(options.refine_steps):  # δ += (H + λD)⁻¹ (-g - (H + λD) δ)
-            damped = problem.normal_product(state, delta) + lam[:, None, None] * d * delta
-            delta = delta + factor.solve(-lin.grad - damped)
         ok = factor.ok & walks.running
         delta = torch.where(ok[:, None, None], delta, torch.zeros_like(delta))
         sync(device)

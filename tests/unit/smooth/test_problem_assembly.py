@@ -125,11 +125,6 @@ def test_padded_batch_with_missing_readings_equals_the_dense_normal_equations(
     h, grad, _ = _dense(problem, x)  # with the IRLS weights (not a cost: ρ is not ‖Wr‖²)
     assert float(h[0, :, :, 1].abs().max()) == 0.0  # walks do not meet
     _check(lin, h, grad, batch.mask)
-    # the matrix-free H v of step refinement: the same H (identity on padded nodes)
-    v = torch.randn(grad.shape, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
-    want = torch.einsum("aknblm,blm->akn", h, v) + v * ~batch.mask[..., None]
-    hv = problem.normal_product(x, v)
-    assert torch.allclose(hv, want, rtol=0, atol=1e-10 * float(want.abs().max()))
 
 
 def test_per_sensor_factors_need_diagonal_own_blocks(truth, array):

@@ -182,23 +182,6 @@ def test_linear_solver_and_threads_do_not_change_the_result(truth):
         assert torch.allclose(a, b, rtol=1e-7, atol=0), name
 
 
-@pytest.mark.parametrize("method", ["seq", "cr"])
-def test_refined_steps_reach_the_same_optimum(truth, array, method):
-    walk, state = truth(array, n_steps=2, stance_len=20, swing_len=30, seed=8)
-    x0 = _perturbed(state, 8)
-    outs = [
-        _solve(
-            [walk], x0, SmootherConfig(solver=SolverOptions(refine_steps=r, linear_solver=method))
-        )
-        for r in (0, 2)
-    ]
-    assert [o.status for o in outs] == [[Status.CONVERGED]] * 2
-    for name in ("p_l", "q_lb", "b_g", "b_a"):
-        a, b = (getattr(o.state, name) for o in outs)
-        assert torch.allclose(a, b, rtol=0, atol=1e-9), name
-    assert abs(outs[1].cost_history[0][-1] / outs[0].cost_history[0][-1] - 1) < 1e-9
-
-
 def test_rejected_step_rebuilds_the_factored_system(truth):
     # "seq" factors H in place; after an iteration without an accepted step (here a non-finite
     # trial cost, forced once) H is rebuilt at the same state: same path as "cr".
