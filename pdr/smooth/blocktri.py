@@ -435,14 +435,12 @@ class SequentialFactor(BlockTriFactor):
         """Forward and back substitution in place of the right-hand sides ``xs (B, N, n)``."""
         r, lead, diagonal = (t.detach().numpy() for t in (self.r, self.sub.lead, self.sub.diagonal))
         m = lead.shape[-1]
-        z = np.empty(xs.shape[-1], dtype=xs.dtype)
         lo, tr, over = 1, 1, 1  # LAPACK flags, positional (keywords cost a µs per call)
         for w in np.flatnonzero(self.ok.numpy()):
             rk, sk, dk, c = _columns(r[w]), _columns(lead[w]), diagonal[w], xs[w]
             rest = dk.shape[-1] > 0
             for k in range(len(rk) - 1):  # c_{k+1} -= H[k+1, k] S_k⁻¹ c_k
-                np.copyto(z, c[k])
-                blas.potrs(rk[k], z, lo, over)
+                z = blas.potrs(rk[k], c[k], lo)[0]  # a new vector
                 blas.gemv(-1.0, sk[k], z[:m], 1.0, c[k + 1][:m], 0, 1, 0, 1, tr, over)
                 if rest:
                     c[k + 1][m:] -= dk[k] * z[m:]

@@ -290,9 +290,13 @@ class Problem:
     def cost(self, state: SmootherState) -> Tensor:
         """``(B,)`` float64 cost ½ Σ ρ(‖r‖²) per walk (non-finite where a residual is)."""
         total = torch.zeros(self.batch, dtype=SYSTEM_DTYPE, device=state.p_l.device)
-        for f in self.factors:
-            _, rho = self._blocks(f, self._residual(f, state).to(SYSTEM_DTYPE), f.weight)
-            total = total + 0.5 * rho.reshape(self.batch, -1).sum(-1)
+        for i, f in enumerate(self.factors):
+            for part in self._parts[i]:
+                values = self._values(f, state, part)
+                r = f.fn(*values, *(x[part.rows] for x in f.data)).to(SYSTEM_DTYPE)
+                _, rho = self._blocks(f, r, f.weight[part.rows])
+                walks = part.walks.stop - part.walks.start
+                total[part.walks] += 0.5 * rho.reshape(walks, -1).sum(-1)
         return total
 
     def _jacobian(

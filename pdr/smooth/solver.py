@@ -258,7 +258,7 @@ def levenberg_marquardt(
         factor, delta = _damped_step(lin, lam, d, method)
         factored = method == "seq"
         ok = factor.ok & walks.running
-        delta = torch.where(ok[:, None, None], delta, torch.zeros_like(delta))
+        delta.masked_fill_(~ok[:, None, None], 0.0)
         sync(device)
         solve_s += time.perf_counter() - t0
         trial = state.retract(delta.to(state.p_l.dtype))
@@ -339,14 +339,16 @@ def _damped_step(
 
 def _predicted_decrease(lam: Tensor, d: Tensor, delta: Tensor, grad: Tensor) -> Tensor:
     """``(B,)`` ``L(0) - L(δ) = ½ (λ δᵀDδ - gᵀδ)``, for δ solving ``(H + λD) δ = -g``."""
-    damped = (lam[:, None, None] * d * delta * delta).flatten(1).sum(-1)
-    return 0.5 * (damped - (grad * delta).flatten(1).sum(-1))
+    damped = lam * torch.einsum("bkn,bkn->b", d * delta, delta)
+    return 0.5 * (damped - torch.einsum("bkn,bkn->b", grad, delta))
 
 
 def _gradient_cosine(lin: Linearization, options: SolverOptions) -> Tensor:
     """``(B,)`` ``max_j |g_j| / sqrt(D_jj · 2F)``, D = clamp(diag(H), min_diagonal, ∞)."""
     d = lin.diag.diagonal(dim1=-2, dim2=-1).clamp(min=options.min_diagonal)
-    cos = (lin.grad.abs() / d.sqrt()).flatten(1).amax(-1)
+    cos = (
+        d.sqrt_().reciprocal_().mul_(lin.grad.abs()).flatten(1).amax(-1)
+    )  # two (B, N, n) temporaries
     return cos / torch.sqrt(2.0 * lin.cost).clamp(min=torch.finfo(lin.cost.dtype).tiny)
 
 
