@@ -35,11 +35,12 @@ order): ``R_0ᵀ R_0 = H[0, 0]``, ``E_k = H[k+1, k] R_k⁻¹``,
 ``R_{k+1}ᵀ R_{k+1} = H[k+1, k+1] - E_k E_kᵀ``. It keeps only the ``R_k`` (in place of the
 diagonal blocks) and the caller's sub-diagonal blocks, not the dense ``E_k``: the substitution
 applies ``H[k+1, k]`` and ``S_k⁻¹ = R_k⁻¹ R_k⁻ᵀ`` instead (``c_{k+1} = g_{k+1} - H[k+1, k] S_k⁻¹
-c_k``, ``x_k = S_k⁻¹ (c_k - H[k+1, k]ᵀ x_{k+1})``), and the selected inversion recomputes each
-``E_k``, so that the factor of the smoother's system takes ``n² + 18² + 6K`` values per node
-instead of ``2 n²`` (40 % less at K = 4, 50 % at K = 32).
+c_k``, ``x_k = S_k⁻¹ (c_k - H[k+1, k]ᵀ x_{k+1})``), and the selected inversion works with
+``S_k⁻¹`` and ``H[k+1, k]`` directly (:meth:`SequentialFactor._takahashi`), so that the factor
+of the smoother's system takes ``n² + 18² + 6K`` values per node instead of ``2 n²`` (40 % less
+at K = 4, 50 % at K = 32).
 It has half the work of cyclic reduction but a loop over the ``N`` nodes (and the walks), so it
-calls LAPACK/BLAS (through ``scipy.linalg``, one thread, in place) three times per node:
+calls LAPACK/BLAS (through ``scipy.linalg``, one thread, in place) a few times per node:
 on ``n × n`` blocks of this size torch's calls cost two to three times more than the same
 LAPACK calls (42 × 42, one thread, on a 2-core AMD EPYC: Cholesky 15 µs against 11 µs,
 triangular solve 31–38 µs against 9 µs, product 14 µs against 8 µs), and its batched kernels
@@ -572,7 +573,6 @@ class _Blas:
         self.potri = getattr(lapack, p + "potri")
         self.trtri = getattr(lapack, p + "trtri")
         self.symm = getattr(blas, p + "symm")
-        self.trsm = getattr(blas, p + "trsm")
         self.syrk = getattr(blas, p + "syrk")
         self.gemm = getattr(blas, p + "gemm")
         self.gemv = getattr(blas, p + "gemv")
@@ -595,9 +595,10 @@ def sequential_cholesky(
 ) -> SequentialFactor:
     """Factor ``H`` by the block Thomas recursion: LAPACK/BLAS calls per node, on the CPU.
 
-    Each node costs three calls (``potrf``, ``trsm``, ``syrk``) through ``scipy.linalg``: on
-    blocks of this size the per-call cost of LAPACK is a third of torch's (see the module
-    docstring), and the recursion is sequential anyway. ``E_k`` lives in one scratch block.
+    Each node costs ``potrf``, ``E_k`` (:class:`_Coupling`: ``trtri`` and a product with the
+    structured ``H[k+1, k]``) and ``syrk`` through ``scipy.linalg``: on blocks of this size the
+    per-call cost of LAPACK is a third of torch's (see the module docstring), and the recursion
+    is sequential anyway. ``E_k`` lives in one scratch block.
 
     Args:
         diag: ``(B, N, n, n)`` diagonal blocks ``H[k, k]``, symmetric (only the upper triangle
