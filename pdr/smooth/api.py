@@ -163,17 +163,25 @@ def initial_state(
 
 def align_gauge(state: SmootherState) -> SmootherState:
     """Shift and turn a state about L's z axis so that it starts at p = 0 with zero heading."""
-    yaw0 = quat_yaw(state.q_lb[:, 0])
-    phi = torch.zeros(yaw0.shape[0], 3, dtype=yaw0.dtype, device=yaw0.device)
-    phi[:, 2] = -yaw0
+    origin = torch.zeros_like(state.p_l[:, :1])
+    return _turn_about_z(state, -quat_yaw(state.q_lb[:, 0]), 0, origin)
+
+
+def _turn_about_z(state: SmootherState, yaw: Tensor, k: int, p_k: Tensor) -> SmootherState:
+    """``state`` turned by ``yaw (B,)`` rad about L's z axis, its sample ``k`` moved to ``p_k``.
+
+    ``p_k``: ``(B, 1, 3)`` m; the body-frame variables are unchanged.
+    """
+    phi = torch.zeros(yaw.shape[0], 3, dtype=yaw.dtype, device=yaw.device)
+    phi[:, 2] = yaw
     qz = so3_exp(phi)[:, None]
 
     def turn(v: Tensor) -> Tensor:
         return quat_rotate(qz.expand(*v.shape[:-1], 4), v)
 
     return dataclasses.replace(
-        state, p_l=turn(state.p_l - state.p_l[:, :1]), v_l=turn(state.v_l), a_l=turn(state.a_l),
-        q_lb=quat_mul(qz.expand_as(state.q_lb), state.q_lb),
+        state, p_l=turn(state.p_l - state.p_l[:, k : k + 1]) + p_k, v_l=turn(state.v_l),
+        a_l=turn(state.a_l), q_lb=quat_mul(qz.expand_as(state.q_lb), state.q_lb),
     )  # fmt: skip
 
 
@@ -195,12 +203,14 @@ def windowed_start(
         x0: the whole-walk initial state (kept for the shorter walks).
     """
     window, overlap = config.start_window_s, config.start_overlap_s
+    span = batch.t.max(1).values - batch.t[:, 0]  # padding repeats the last time
+    long = [i for i in range(len(span)) if float(span[i]) > 1.5 * window]
+    if not long:
+        return x0
     out = {f.name: getattr(x0, f.name).clone() for f in dataclasses.fields(x0)}
-    for i in range(batch.t.shape[0]):
+    for i in long:
         n = int(batch.lengths[i])
         t = batch.t[i, :n]
-        if float(t[-1] - t[0]) <= 1.5 * window:
-            continue
         spliced: SmootherState | None = None
         for lo, hi, splice in _windows(t, window, overlap):
             one = _sub_batch(batch, i)
@@ -249,22 +259,12 @@ def _windows(t: Tensor, window: float, overlap: float) -> list[tuple[int, int, i
 
 
 def _match_at(state: SmootherState, k: int, ref: SmootherState, j: int) -> SmootherState:
-    """``state`` turned about z and shifted: its sample ``k`` at ``ref``'s sample ``j``.
+    """``state`` turned about z and shifted: sample ``k`` at ``ref``'s sample ``j``'s pose.
 
-    Position and heading equal there; the body-frame variables are unchanged.
+    Position and heading equal there.
     """
-    phi = torch.zeros(1, 3, dtype=state.p_l.dtype, device=state.p_l.device)
-    phi[:, 2] = quat_yaw(ref.q_lb[:, j]) - quat_yaw(state.q_lb[:, k])
-    qz = so3_exp(phi)[:, None]
-
-    def turn(v: Tensor) -> Tensor:
-        return quat_rotate(qz.expand(*v.shape[:-1], 4), v)
-
-    p = turn(state.p_l - state.p_l[:, k : k + 1]) + ref.p_l[:, j : j + 1]
-    return dataclasses.replace(
-        state, p_l=p, v_l=turn(state.v_l), a_l=turn(state.a_l),
-        q_lb=quat_mul(qz.expand_as(state.q_lb), state.q_lb),
-    )  # fmt: skip
+    yaw = quat_yaw(ref.q_lb[:, j]) - quat_yaw(state.q_lb[:, k])
+    return _turn_about_z(state, yaw, k, ref.p_l[:, j : j + 1])
 
 
 def smooth_batch(
