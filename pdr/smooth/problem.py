@@ -150,6 +150,35 @@ class _Part:
 
 
 @dataclass(frozen=True)
+class _ScaledIdentities:
+    """A Jacobian ``(M, 3, 3P)`` whose 3 × 3 blocks are all multiples of I, by the multiples.
+
+    Most linear factors' Jacobians have this form (``±I/σ``, ``-dt I/σ``, …), so their cache
+    takes P values per row instead of 9P (a third of a GB on a 10-minute walk).
+
+    Attributes:
+        scale: ``(M, P)`` the multiple of I of each block.
+    """
+
+    scale: Tensor
+
+    @classmethod
+    def of(cls, jac: Tensor) -> _ScaledIdentities | None:
+        """``jac`` by its multiples where it has that form exactly, else None."""
+        if jac.dim() != 3 or jac.shape[1] != 3 or jac.shape[2] % 3 or not len(jac):
+            return None
+        scale = jac[:, 0, 0::3]
+        if not torch.equal(cls(scale).blocks(), jac):
+            return None
+        return cls(scale.clone())
+
+    def blocks(self) -> Tensor:
+        """The Jacobian ``(M, 3, 3P)``."""
+        eye = torch.eye(3, dtype=self.scale.dtype, device=self.scale.device)
+        return (self.scale[:, None, :, None] * eye[None, :, None, :]).flatten(2)
+
+
+@dataclass(frozen=True)
 class _Run:
     """Jacobian columns ``cols`` of a factor that enter tangent entries ``rows`` of node k + offset.
 
@@ -214,7 +243,7 @@ class Problem:
         self.robust = robust
         self.chunk = chunk
         self.timings = {"residuals_jacobians": 0.0, "assembly": 0.0}
-        self._jac_cache: dict[tuple[int, int], Tensor] = {}
+        self._jac_cache: dict[tuple[int, int], Tensor | _ScaledIdentities] = {}
         self._layout = [self._runs(f) for f in factors]
         self._parts = [self._split(f) for f in factors]
         robust_on = robust.loss != "none"
@@ -304,16 +333,19 @@ class Problem:
     ) -> tuple[Tensor, Tensor]:
         """Residual ``(M', R)`` and Jacobian ``(M', R, D)`` of factor ``i``'s rows ``part``.
 
-        A linear factor's Jacobian is computed once and cached.
+        A linear factor's Jacobian is computed once and cached (:class:`_ScaledIdentities`
+        where every 3 × 3 block is a multiple of I).
         """
         values = self._values(f, state, part)
         data = [x[part.rows] for x in f.data]
         key = (i, part.rows.start)
-        if key in self._jac_cache:
-            return f.fn(*values, *data), self._jac_cache[key]
+        cached = self._jac_cache.get(key)
+        if cached is not None:
+            jac = cached.blocks() if isinstance(cached, _ScaledIdentities) else cached
+            return f.fn(*values, *data), jac
         r, jac = _rows_jacobian(f, values, data, analytic=True)
         if f.linear:
-            self._jac_cache[key] = jac
+            self._jac_cache[key] = _ScaledIdentities.of(jac) or jac
         return r, jac
 
     def jacobian_product(

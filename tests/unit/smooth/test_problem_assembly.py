@@ -13,7 +13,15 @@ from pdr.data.walk import to_batch
 from pdr.geometry.quaternion import quat_mul, quat_normalize, quat_to_matrix, so3_exp
 from pdr.smooth.blocktri import SubBlocks
 from pdr.smooth.config import Robust, SmootherConfig, SolverOptions, StanceModel
-from pdr.smooth.problem import Factor, Problem, VarRef, _sub_part, build_problem, check_jacobians
+from pdr.smooth.problem import (
+    Factor,
+    Problem,
+    VarRef,
+    _ScaledIdentities,
+    _sub_part,
+    build_problem,
+    check_jacobians,
+)
 from pdr.smooth.state import SmootherState
 
 
@@ -174,3 +182,18 @@ def test_sub_diagonal_entries_outside_the_structure_raise():
         _sub_part(sub, slice(0, 1), slice(0, 4), slice(18, 21), slice(0, 3), False, "f")
     with pytest.raises(ValueError, match="not in the structure"):
         _sub_part(sub, slice(0, 1), slice(0, 4), slice(18, 21), slice(18, 21), False, "f")
+
+
+def test_scaled_identity_jacobians_are_cached_by_their_multiples_only_where_exact():
+    jac = torch.zeros(4, 3, 6, dtype=torch.float64)
+    for b, c in enumerate([2.0, -3.0]):
+        for r in range(3):
+            jac[:, r, 3 * b + r] = c * torch.arange(1.0, 5.0, dtype=torch.float64)
+    scaled = _ScaledIdentities.of(jac)
+    assert scaled.scale.shape == (4, 2) and torch.equal(scaled.blocks(), jac)
+    rotated = jac.clone()
+    rotated[1, 0, 1] = 1e-30  # an off-diagonal entry
+    unequal = jac.clone()
+    unequal[2, 1, 1] += 1e-12  # a diagonal entry not equal to the others
+    for other in (rotated, unequal, jac[:, :1, :3]):
+        assert _ScaledIdentities.of(other) is None
