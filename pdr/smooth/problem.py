@@ -53,7 +53,8 @@ for a float32 state too):
   expands ``sub`` and keeps about ``2 n² · 8`` more; the marginals factor the final system in
   place (``"seq"``) and keep ``n + 9`` values;
 * the constant factors' ``JᵀJ`` (compact, a few hundred to a few thousand values) and the
-  cached Jacobians of the linear factors (about ``0.5 K`` KB);
+  cached Jacobians of the linear factors (about ``0.2 K`` KB: by their multiples of I where
+  every block is one, :class:`_ScaledIdentities`);
 * transient: the rows of one part of one factor (``chunk_nodes`` rows, e.g. 4,096 nodes of
   the accelerometer at K = 4: its Jacobian, weighted copy and products, ≈ ``1 K + 1`` KB per
   node of the part).
