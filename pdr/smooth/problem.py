@@ -314,16 +314,17 @@ class Problem:
                 out[f.name] = (drho.reshape(self.batch, -1), active.reshape(self.batch, -1))
         return out
 
-    def _residual(self, f: Factor, state: SmootherState) -> Tensor:
-        return f.fn(*self._values(f, state), *f.data)
+    def _residual(self, f: Factor, state: SmootherState, part: _Part | None = None) -> Tensor:
+        """Residual rows ``(M, R)`` of ``f`` (of ``part``; None: every row)."""
+        data = f.data if part is None else [x[part.rows] for x in f.data]
+        return f.fn(*self._values(f, state, part), *data)
 
     def cost(self, state: SmootherState) -> Tensor:
         """``(B,)`` float64 cost ½ Σ ρ(‖r‖²) per walk (non-finite where a residual is)."""
         total = torch.zeros(self.batch, dtype=SYSTEM_DTYPE, device=state.p_l.device)
         for i, f in enumerate(self.factors):
             for part in self._parts[i]:
-                values = self._values(f, state, part)
-                r = f.fn(*values, *(x[part.rows] for x in f.data)).to(SYSTEM_DTYPE)
+                r = self._residual(f, state, part).to(SYSTEM_DTYPE)
                 _, rho = self._blocks(f, r, f.weight[part.rows])
                 walks = part.walks.stop - part.walks.start
                 total[part.walks] += 0.5 * rho.reshape(walks, -1).sum(-1)
@@ -337,13 +338,12 @@ class Problem:
         A linear factor's Jacobian is computed once and cached (:class:`_ScaledIdentities`
         where every 3 × 3 block is a multiple of I).
         """
-        values = self._values(f, state, part)
-        data = [x[part.rows] for x in f.data]
         key = (i, part.rows.start)
         cached = self._jac_cache.get(key)
         if cached is not None:
             jac = cached.blocks() if isinstance(cached, _ScaledIdentities) else cached
-            return f.fn(*values, *data), jac
+            return self._residual(f, state, part), jac
+        values, data = self._values(f, state, part), [x[part.rows] for x in f.data]
         r, jac = _rows_jacobian(f, values, data, analytic=True)
         if f.linear:
             self._jac_cache[key] = _ScaledIdentities.of(jac) or jac
@@ -359,29 +359,25 @@ class Problem:
         :meth:`linearize`). Row weights do not enter.
         """
         f = self.factors[i]
+        s = self._sensors(f)
+        shared, own = self._layout[i]
         rs, products = [], []
         for part in self._parts[i]:
             r, jac = (x.to(vectors.dtype) for x in self._jacobian(i, f, state, part))
+            lo, m = part.nodes.start, part.nodes.stop - part.nodes.start
+            v = vectors[part.walks]
+            cols = vectors.new_empty(v.shape[0], m, s, jac.shape[-1])
+            for run in shared:
+                cols[..., run.cols] = v[:, lo + run.offset : lo + run.offset + m, None, run.rows]
+            for run in own:
+                cols[..., run.cols] = v[:, lo + run.offset : lo + run.offset + m, run.rows]\
+                    .unflatten(-1, (s, 3))  # fmt: skip
             rs.append(r)
-            products.append(self._part_product(i, part, jac, vectors))
+            products.append(torch.einsum("mrd,md->mr", jac, cols.reshape(-1, jac.shape[-1])))
         if not rs:  # no rows (a pair factor of one-node walks)
             empty = vectors.new_empty(0, f.weight.shape[-1])
             return empty, empty
         return torch.cat(rs), torch.cat(products)
-
-    def _part_product(self, i: int, part: _Part, jac: Tensor, vectors: Tensor) -> Tensor:
-        """``J v (M', R)`` of factor ``i``'s rows ``part``: Jacobian ``jac``, ``v (B, N, n)``."""
-        shared, own = self._layout[i]
-        s = self._sensors(self.factors[i])
-        lo, m = part.nodes.start, part.nodes.stop - part.nodes.start
-        v = vectors[part.walks]
-        cols = vectors.new_empty(v.shape[0], m, s, jac.shape[-1])
-        for run in shared:
-            cols[..., run.cols] = v[:, lo + run.offset : lo + run.offset + m, None, run.rows]
-        for run in own:
-            cols[..., run.cols] = v[:, lo + run.offset : lo + run.offset + m, run.rows]\
-                .unflatten(-1, (s, 3))  # fmt: skip
-        return torch.einsum("mrd,md->mr", jac, cols.reshape(-1, jac.shape[-1]))
 
     # ---- assembly ---------------------------------------------------------------------------
 
@@ -481,7 +477,7 @@ class Problem:
             for v in own:
                 add(u, v, (d * rows[..., v.cols].diagonal(dim1=-2, dim2=-1)).flatten(2), True)
 
-    def _constant_system(self, state: SmootherState, diag: Tensor, sub: Tensor) -> None:
+    def _constant_system(self, state: SmootherState, diag: Tensor, sub: SubBlocks) -> None:
         """Set ``diag``, ``sub`` to the constant factors' ``JᵀJ`` (every other entry 0).
 
         Assembled at the first call; its non-zero block entries are kept compactly, ``(B, N',

@@ -346,9 +346,8 @@ def _predicted_decrease(lam: Tensor, d: Tensor, delta: Tensor, grad: Tensor) -> 
 def _gradient_cosine(lin: Linearization, options: SolverOptions) -> Tensor:
     """``(B,)`` ``max_j |g_j| / sqrt(D_jj · 2F)``, D = clamp(diag(H), min_diagonal, ∞)."""
     d = lin.diag.diagonal(dim1=-2, dim2=-1).clamp(min=options.min_diagonal)
-    cos = (
-        d.sqrt_().reciprocal_().mul_(lin.grad.abs()).flatten(1).amax(-1)
-    )  # two (B, N, n) temporaries
+    # in place: two (B, N, n) temporaries (d and |g|), not four
+    cos = d.sqrt_().reciprocal_().mul_(lin.grad.abs()).flatten(1).amax(-1)
     return cos / torch.sqrt(2.0 * lin.cost).clamp(min=torch.finfo(lin.cost.dtype).tiny)
 
 
