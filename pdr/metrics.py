@@ -11,7 +11,8 @@ temporally, as the paper does before comparing:
 - temporal (off by default): a brute-force search of the integer sample shift of the estimate
   within ±``max_time_offset`` seconds that minimises the aligned position RMSE.
 
-Angles in the returned dicts are in degrees, everything else SI.
+Angles in the returned dicts are in degrees, everything else SI. numpy and scipy only (no
+torch): ``pdr evaluate`` runs on the core install.
 """
 
 from __future__ import annotations
@@ -21,11 +22,9 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-import torch
 
 from pdr.data.trajectory import Trajectory
 from pdr.data.walk import Walk
-from pdr.geometry import quat_to_matrix
 
 Align = Literal["se2", "se3"]
 ALIGNMENTS: tuple[str, ...] = ("se2", "se3")
@@ -186,9 +185,16 @@ def _euler_from_matrix(m: np.ndarray) -> np.ndarray:
     return np.stack((roll, pitch, yaw), axis=1)
 
 
+def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``(N, 3, 3)`` of quaternions ``(N, 4)`` (scalar first, normalised)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_quat(np.asarray(q, dtype=float)[:, [1, 2, 3, 0]]).as_matrix()
+
+
 def euler_zyx(q: np.ndarray) -> np.ndarray:
     """Roll, pitch, yaw (rad, z-y-x convention) of quaternions q^LB ``(N, 4)``, ``(N, 3)``."""
-    return _euler_from_matrix(quat_to_matrix(torch.as_tensor(q, dtype=torch.float64)).numpy())
+    return _euler_from_matrix(_quat_to_matrix(q))
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
@@ -210,7 +216,7 @@ def orientation_error(q_est: np.ndarray, q_ref: np.ndarray, r_align: np.ndarray)
     ok = np.isfinite(q_est).all(1) & np.isfinite(q_ref).all(1)
     out = np.full((q_est.shape[0], 3), np.nan)
     if ok.any():
-        m = quat_to_matrix(torch.as_tensor(q_est[ok], dtype=torch.float64)).numpy()
+        m = _quat_to_matrix(q_est[ok])
         est = _euler_from_matrix(np.einsum("ij,njk->nik", r_align, m))
         out[ok] = wrap_angle(est - euler_zyx(q_ref[ok]))
     return out

@@ -20,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Write ``trajectory.png``, ``errors.png`` and ``biases.png`` where they apply; print paths."""
-    from pdr.plots import plot_all  # torch, and matplotlib when plotting
+    from pdr.plots import plot_all  # matplotlib (the plot extra) when plotting
 
     check_outputs(args.walk, args.dir, FIGURES)
     walk, traj = load_estimate(args.walk, args.dir)

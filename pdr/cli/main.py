@@ -4,8 +4,10 @@ Every module ``pdr/cli/cmd_<name>.py`` is a subcommand: it defines ``HELP`` (one
 ``add_arguments(parser)`` and ``run(args) -> int``. Exit statuses (``docs/cli.md``): 0 done,
 every walk converged; 2 bad input or usage (:class:`pdr.errors.PdrError`, which includes an
 output that cannot be written, and an ``OSError`` naming a file), printed as
-``pdr: error: ...``; 3 results written but a walk did not converge (the subcommand returns
-it); 1 anything else, with the traceback.
+``pdr: error: ...``, and a command that needs an optional extra that is not installed
+(:mod:`pdr.extras`: ``pdr: error: pdr smooth needs torch, in the 'smooth' extra: pip install
+'pdr[smooth]'``); 3 results written but a walk did not converge (the subcommand returns it);
+1 anything else, with the traceback.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import warnings
 
 import pdr.cli
 from pdr.errors import PdrError
+from pdr.extras import install_hint, missing_extra
 
 
 def _subcommand_names() -> list[str]:
@@ -26,8 +29,9 @@ def _subcommand_names() -> list[str]:
 
 
 EPILOG = (
-    "exit status: 0 done (every walk converged), 2 bad input or usage (nothing computed), "
-    "3 results written but a walk did not converge, 1 internal error; see docs/cli.md"
+    "exit status: 0 done (every walk converged), 2 bad input or usage (nothing computed) or a "
+    "missing extra, 3 results written but a walk did not converge, 1 internal error; see "
+    "docs/cli.md"
 )
 
 
@@ -61,19 +65,26 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     first = next((a for a in argv if not a.startswith("-")), None)
     only = first if first in _subcommand_names() else None
-    args = build_parser(only, arguments=only is not None).parse_args(argv)
-    with warnings.catch_warnings():
-        warnings.showwarning = _show_warning
-        try:
+    try:
+        args = build_parser(only, arguments=only is not None).parse_args(argv)
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
             return int(args._run(args) or 0)
-        except PdrError as e:
-            print(f"pdr: error: {e}", file=sys.stderr)
-            return 2
-        except OSError as e:
-            if e.filename is None:
-                raise
-            print(f"pdr: error: {e.filename}: {e.strerror or e}", file=sys.stderr)
-            return 2
+    except PdrError as e:
+        print(f"pdr: error: {e}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as e:  # also pdr.extras.MissingExtraError
+        module = missing_extra(e)
+        if module is None:
+            raise
+        command = f"pdr {only}" if only else "pdr"
+        print(f"pdr: error: {command} needs {install_hint(module)}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        if e.filename is None:
+            raise
+        print(f"pdr: error: {e.filename}: {e.strerror or e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -233,25 +233,82 @@ def refuse_overwriting(outputs: Iterable[str | Path], inputs: Iterable[str | Pat
 def write_csv_atomic(path: str | Path, columns: Mapping[str, object]) -> None:
     """Numeric ``columns`` (equal lengths) as a CSV file, atomically: a header, then the rows.
 
-    Arrow's writer formats floats in the shortest form that reads back to the same float64,
-    ten times faster than pandas (20,654 rows × 64 columns: 0.2 s against 2.6 s); NaN is
-    written ``NaN`` as the walk format says.
+    Floats are written in the shortest form that reads back to the same value (Arrow's
+    formatting: ``1``, ``0.000001``, ``1e-7``, ``1e+10``), NaN as ``NaN`` as the walk format
+    says, booleans as ``true``/``false``. With pyarrow (the ``parquet`` extra) Arrow's writer
+    does it, ten times faster than pandas (20,654 rows × 64 columns: 0.2 s against 2.6 s);
+    without it :func:`_csv_body` writes the same text.
 
     Raises:
-        ValueError: a column that is not numeric (or boolean).
+        ValueError: a column that is not numeric (or boolean), or not 1-D, or lengths that
+            differ.
     """
     import numpy as np
-    import pyarrow as pa
-    import pyarrow.csv as pa_csv
 
     arrays = {name: np.asarray(v) for name, v in columns.items()}
     text = [name for name, a in arrays.items() if a.dtype.kind not in "biuf"]
     if text:
         raise ValueError(f"write_csv_atomic writes numbers only; column(s) {text} are not")
-    table = pa.table({name: pa.array(a) for name, a in arrays.items()})
+    shapes = {name: a.shape for name, a in arrays.items()}
+    if len(set(shapes.values())) > 1 or any(len(shape) != 1 for shape in shapes.values()):
+        raise ValueError(f"write_csv_atomic needs 1-D columns of one length, got {shapes}")
+    try:
+        import pyarrow as pa
+        import pyarrow.csv as pa_csv
+    except ImportError:
+        pa = None
     with atomic_path(path) as tmp:  # any OSError, also Arrow's, names ``path``
-        body = io.BytesIO()
-        pa_csv.write_csv(table, body, pa_csv.WriteOptions(include_header=False))
+        if pa is None:
+            body = _csv_body(arrays.values())
+        else:
+            table = pa.table({name: pa.array(a) for name, a in arrays.items()})
+            buffer = io.BytesIO()
+            pa_csv.write_csv(table, buffer, pa_csv.WriteOptions(include_header=False))
+            body = buffer.getvalue().replace(b"nan", b"NaN")  # numbers only: no other "nan"
         with open(tmp, "wb") as f:
             f.write((",".join(arrays) + "\n").encode())
-            f.write(body.getvalue().replace(b"nan", b"NaN"))  # numbers only: no other "nan"
+            f.write(body)
+
+
+def _csv_body(columns: Iterable) -> bytes:
+    """The rows of 1-D numeric arrays as Arrow's CSV writer formats them, NaN as ``NaN``."""
+    texts = []
+    for a in columns:
+        if a.dtype.kind == "b":
+            texts.append(["true" if v else "false" for v in a.tolist()])
+        elif a.dtype.kind in "iu":
+            texts.append([str(v) for v in a.tolist()])
+        else:  # Python floats for float64, numpy scalars (their own shortest form) otherwise
+            values = a.tolist() if a.dtype.itemsize == 8 else list(a)
+            texts.append([_float_text(str(v)) for v in values])
+    return "".join(",".join(row) + "\n" for row in zip(*texts, strict=True)).encode()
+
+
+def _float_text(s: str) -> str:
+    """Python's shortest float text ``s`` (``repr``) in Arrow's form, NaN as ``NaN``.
+
+    Both give the same shortest digits; Arrow writes them positionally for decimal exponents
+    -6 to 9 and in exponent form (``1.5e+10``, ``1e-7``) otherwise, without a trailing ``.0``.
+    """
+    if s == "nan":
+        return "NaN"
+    if "e" not in s and s[-2:] != ".0" and s.find(".") <= 10:
+        return s  # the common case, positional in both forms; also inf and -inf
+    sign, s = ("-", s[1:]) if s[0] == "-" else ("", s)
+    mantissa, _, exp = s.partition("e")
+    whole, _, frac = mantissa.partition(".")
+    all_digits = whole + frac
+    digits = all_digits.lstrip("0").rstrip("0")
+    if not digits:
+        return sign + "0"
+    # value = 0.DIGITS × 10**point
+    point = len(whole) + int(exp or 0) - (len(all_digits) - len(all_digits.lstrip("0")))
+    exponent = point - 1
+    if exponent < -6 or exponent >= 10:
+        rest = f".{digits[1:]}" if len(digits) > 1 else ""
+        return f"{sign}{digits[0]}{rest}e{'+' if exponent >= 0 else '-'}{abs(exponent)}"
+    if point <= 0:
+        return f"{sign}0.{'0' * -point}{digits}"
+    if point >= len(digits):
+        return sign + digits + "0" * (point - len(digits))
+    return f"{sign}{digits[:point]}.{digits[point:]}"

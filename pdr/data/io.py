@@ -31,6 +31,7 @@ from pdr.data.validate import (
 )
 from pdr.data.walk import ArrayGeometry, Walk
 from pdr.errors import WalkFormatError
+from pdr.extras import MissingExtraError
 
 IMU_FILES = {"csv": "imu.csv", "parquet": "imu.parquet"}
 
@@ -233,10 +234,18 @@ def read_walk(path: str | Path) -> Walk:
             _check_delimiter(imu)
             df = pd.read_csv(imu)
         else:
-            df = pd.read_parquet(imu)
+            df = _parquet(pd.read_parquet, imu)
     except (ValueError, OSError, pd.errors.ParserError) as e:
         raise WalkFormatError(imu, f"cannot be read as a table: {e}") from None
     return frame_to_walk(df, array, meta, str(imu))
+
+
+def _parquet(call, *args, **kwargs):
+    """``call`` (pandas' parquet reader or writer); without an engine, name the extra."""
+    try:
+        return call(*args, **kwargs)
+    except ImportError:  # pandas: "Unable to find a usable engine" (pyarrow, fastparquet)
+        raise MissingExtraError("pyarrow", "a walk in parquet") from None
 
 
 def _json_default(o):
@@ -269,10 +278,11 @@ def write_walk(walk: Walk, path: str | Path, fmt: Literal["csv", "parquet"] = "c
     extras = [c for c in df.columns if c not in set(known_columns(walk.array.n_sensors))]
     check_values(df, str(path / name), extras)
     meta_text = json.dumps(walk.meta, indent=1, default=_json_default) + "\n"
+    table = _parquet(df.to_parquet, None, index=False) if fmt == "parquet" else None
     path.mkdir(parents=True, exist_ok=True)
-    if fmt == "parquet":
+    if table is not None:
         with atomic_path(path / name) as tmp:
-            df.to_parquet(tmp, index=False)
+            Path(tmp).write_bytes(table)
     elif all(kind in "biuf" for kind in df.dtypes.map(lambda d: d.kind)):
         write_csv_atomic(path / name, {c: df[c].to_numpy() for c in df.columns})
     else:  # a text extra column

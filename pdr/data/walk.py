@@ -163,7 +163,9 @@ def to_batch(
         dtype: floating dtype of the tensors (None: float64).
         device: torch device.
     """
-    import torch  # here, not at import time: the data layer loads without torch
+    from pdr.extras import require
+
+    torch = require("torch", "pdr.data.to_batch")  # here: the data layer loads without torch
 
     dtype = torch.float64 if dtype is None else dtype
     if not walks:

@@ -1,6 +1,14 @@
-"""Batched rotations: Hamilton quaternions (scalar first) and SO(3) exp/log, in torch."""
+"""Batched rotations: Hamilton quaternions (scalar first) and SO(3) exp/log, in torch.
 
-from pdr.geometry.quaternion import (
+torch is the ``smooth`` extra: without it, importing this package raises
+:class:`pdr.extras.MissingExtraError` naming the extra.
+"""
+
+from pdr.extras import require
+
+require("torch", "pdr.geometry")
+
+from pdr.geometry.quaternion import (  # noqa: E402
     matrix_to_quat,
     quat_conj,
     quat_identity,

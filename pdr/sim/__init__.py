@@ -8,12 +8,16 @@ walk carries the exact reference pose, stance labels (foot exactly still), the t
 as extra columns ``ref_vx``, ``ref_vy``, ``ref_vz``, the exact velocity of the body origin in L.
 """
 
-from pdr.sim.gait import SPEEDS, GaitConfig, gait_for_speed, gait_statistics
-from pdr.sim.kinematics import Kinematics, Plan, evaluate, make_plan
-from pdr.sim.paths import PATHS, Footprints, PathConfig, plan_footprints
-from pdr.sim.presets import default_biases, preset_config, simulate_preset
-from pdr.sim.sensors import BIAS_PRESETS, BiasConfig, SensorConfig, measure
-from pdr.sim.simulate import (
+from pdr.extras import require
+
+require("torch", "pdr.sim (the simulator)")
+
+from pdr.sim.gait import SPEEDS, GaitConfig, gait_for_speed, gait_statistics  # noqa: E402
+from pdr.sim.kinematics import Kinematics, Plan, evaluate, make_plan  # noqa: E402
+from pdr.sim.paths import PATHS, Footprints, PathConfig, plan_footprints  # noqa: E402
+from pdr.sim.presets import default_biases, preset_config, simulate_preset  # noqa: E402
+from pdr.sim.sensors import BIAS_PRESETS, BiasConfig, SensorConfig, measure  # noqa: E402
+from pdr.sim.simulate import (  # noqa: E402
     VELOCITY_COLUMNS,
     SimConfig,
     config_from_meta,

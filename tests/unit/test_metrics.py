@@ -163,3 +163,20 @@ def test_bias_rmse_of_a_dropped_sensor_is_nan_without_a_warning():
         warnings.simplefilter("error")
         out = bias_rmse(est, true)
     assert out[0] == pytest.approx(0.1) and math.isnan(out[1])
+
+
+def test_euler_angles_agree_with_pdr_geometry_rotations():
+    from pdr.metrics import euler_zyx, orientation_error
+
+    rng = np.random.default_rng(1)
+    q = rng.normal(size=(300, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    m = quat_to_matrix(torch.from_numpy(q)).numpy()  # the smoother's rotations (torch)
+    yaw = np.arctan2(m[:, 1, 0], m[:, 0, 0])
+    pitch = -np.arcsin(np.clip(m[:, 2, 0], -1, 1))
+    roll = np.arctan2(m[:, 2, 1], m[:, 2, 2])
+    np.testing.assert_allclose(euler_zyx(q), np.stack([roll, pitch, yaw], 1), atol=1e-12)
+    q_ref = q.copy()
+    q_ref[::7] = np.nan
+    err = orientation_error(q, q_ref, rz(0.0))
+    assert np.isnan(err[::7]).all() and np.abs(np.delete(err, np.s_[::7], 0)).max() < 1e-12

@@ -5,6 +5,7 @@ from __future__ import annotations
 import errno
 import os
 import stat
+import sys
 
 import numpy as np
 import pandas as pd
@@ -164,3 +165,50 @@ def test_csv_writer_refuses_text_and_writes_nothing(tmp_path):
     with pytest.raises(ValueError, match=r"numbers only; column\(s\) \['name'\]"):
         write_csv_atomic(tmp_path / "a.csv", {"t": [0.0], "name": ["a"]})
     assert list(tmp_path.iterdir()) == []
+
+
+def _csv_columns(n: int = 20000) -> dict[str, np.ndarray]:
+    """Columns across every regime of the float formats: tiny, huge, integral, NaN, ±inf, ±0."""
+    rng = np.random.default_rng(2)
+    x = rng.standard_normal(n) * 10.0 ** rng.integers(-30, 30, n)
+    x[rng.random(n) < 0.02] = np.nan
+    x[:8] = [np.inf, -np.inf, 0.0, -0.0, 1e10, -1e10, 9999999999.0, 1e-6]
+    whole = np.round(rng.standard_normal(n) * 10.0 ** rng.integers(0, 17, n))
+    return {
+        "t": np.arange(n) * 0.005,
+        "x": x,
+        "whole": whole,
+        "negative": -whole,
+        "small": rng.integers(-10, 10, n) * 10.0 ** rng.integers(-8, -3, n),
+        "single": x.astype(np.float32),
+        "i8": rng.integers(-5, 5, n).astype(np.int8),
+        "u64": np.arange(n, dtype=np.uint64) * 2**40,
+        "flag": rng.random(n) > 0.5,
+    }
+
+
+def test_csv_writer_without_pyarrow_writes_the_same_text(tmp_path, monkeypatch):
+    pytest.importorskip("pyarrow")
+    columns = _csv_columns()
+    write_csv_atomic(tmp_path / "arrow.csv", columns)
+    monkeypatch.setitem(sys.modules, "pyarrow", None)  # import pyarrow raises ImportError
+    monkeypatch.setitem(sys.modules, "pyarrow.csv", None)
+    write_csv_atomic(tmp_path / "fallback.csv", columns)
+    text = (tmp_path / "fallback.csv").read_text()
+    assert text == (tmp_path / "arrow.csv").read_text()
+    assert text.splitlines()[1].split(",")[1] == "inf" and "NaN" in text and "nan" not in text
+    back = pd.read_csv(tmp_path / "fallback.csv")
+    np.testing.assert_array_equal(back["x"].to_numpy(), columns["x"])  # round trips
+    np.testing.assert_array_equal(back["single"].to_numpy(np.float32), columns["single"])
+    with pytest.raises(ValueError, match="1-D columns of one length"):
+        write_csv_atomic(tmp_path / "b.csv", {"t": [0.0, 1.0], "x": [0.0]})
+
+
+@pytest.mark.parametrize(
+    ("value", "text"),
+    [(1.0, "1"), (-0.0, "-0"), (1e-6, "0.000001"), (1.5e-7, "1.5e-7"), (1e10, "1e+10"),
+     (9999999999.0, "9999999999"), (12345678901.5, "1.23456789015e+10"), (1e16, "1e+16"),
+     (0.1, "0.1"), (float("nan"), "NaN"), (-float("inf"), "-inf")],
+)  # fmt: skip
+def test_float_text_is_arrows_shortest_form(value, text):
+    assert atomic._float_text(repr(value)) == text
