@@ -257,3 +257,152 @@ def test_result_tensors_follow_the_batch_dtype():
     assert shapes["p_l"] == (1, n, 3) and shapes["q_lb"] == (1, n, 4)
     assert shapes["std_yaw"] == (1, n) and shapes["cov_b_g"] == (1, n, 3, 3)
     assert all(getattr(res, f.name).dtype == torch.float32 for f in dataclasses.fields(res))
+
+
+# ---- the online filter (EkfStream) ------------------------------------------------------------
+
+
+def stream_rows(walk, stance, chunk, config=None, array=None):
+    """EkfStream fed ``walk`` in chunks of ``chunk`` samples: its head rows and its final rows."""
+    from pdr.ekf.filter import EkfStream
+
+    est = EkfStream(array or walk.array, G, config)
+    heads, finals = [], []
+    for i in range(0, walk.n_samples, chunk):
+        sl = slice(i, i + chunk)
+        upd = est.push(walk.t[sl], walk.gyr[sl], walk.acc[sl], stance[sl])
+        heads.append(upd.head)
+        finals.append(upd.final)
+    upd = est.finish()
+    heads.append(upd.head)
+    finals.append(upd.final)
+    assert all(h is f for h, f in zip(heads, finals, strict=True))  # a filter: head == final
+    return [h for h in heads if h is not None], est
+
+
+def concat_rows(rows):
+    cat = {
+        n: np.concatenate([getattr(r, n) for r in rows])
+        for n in ("t", "p_l", "q_lb", "v_l", "b_g", "b_a", "stance")
+    }
+    cat["std"] = {k: np.concatenate([r.std[k] for r in rows]) for k in rows[0].std}
+    return cat
+
+
+def assert_rows_equal(rows, traj, atol):
+    for name in ("t", "p_l", "q_lb", "v_l", "b_g", "b_a"):
+        np.testing.assert_allclose(rows[name], getattr(traj, name), rtol=0, atol=atol, err_msg=name)
+    np.testing.assert_array_equal(rows["stance"], traj.stance)
+    assert list(rows["std"]) == list(traj.std)
+    for k, v in traj.std.items():
+        np.testing.assert_allclose(rows["std"][k], v, rtol=0, atol=atol, err_msg=k)
+
+
+@pytest.fixture(scope="module")
+def moving_start_walk():
+    """A simulated walk that starts in swing, off-centre array (lever arms), missed samples."""
+    sim = pytest.importorskip("pdr.sim")
+    walk = sim.simulate_preset("straight", duration=6.0, seed=1)
+    base = walk.array
+    walk.array = ArrayGeometry("offset", base.p_b + [0.02, -0.01, 0.005], base.r_sb)
+    first_swing = np.flatnonzero(~walk.stance)[0]
+    walk = walk.select(slice(first_swing + 25, None))
+    walk.gyr[200:203, :] = np.nan  # no sensor measured: held
+    walk.acc[400, 1:] = np.nan  # one sensor left: p̄ off the origin
+    assert not walk.stance[0]
+    return walk
+
+
+@pytest.mark.parametrize("chunk", [1, 37, 10_000])
+def test_stream_equals_the_batch_filter_after_its_start_whatever_the_chunking(
+    moving_start_walk, chunk
+):
+    walk = moving_start_walk
+    k0 = int(np.flatnonzero(walk.stance)[0])  # the start-up point: the first stance sample
+    ref = ekf_trajectory(walk.select(slice(k0, None)), walk.stance[k0:], gravity=G)
+    rows, est = stream_rows(walk, walk.stance.astype(float), chunk)
+    assert_rows_equal(concat_rows(rows), ref, atol=1e-9)
+    s = est.summary()
+    assert s.status == "filtered" and s.details["before_start"] == k0
+    assert s.details["estimated"] == walk.n_samples - k0 and s.updates == walk.stance[k0:].sum()
+    if chunk == 1:  # once started, each sample's row is out when the sample is pushed
+        first_moving = k0 + int(np.flatnonzero(~walk.stance[k0:])[0])
+        assert [len(r.t) for r in rows[1:]] == [1] * (walk.n_samples - first_moving - 1)
+
+
+def test_stream_chunking_changes_nothing_and_soft_weights_follow_run_ekf(moving_start_walk):
+    walk = moving_start_walk
+    weight = np.where(walk.stance, 0.9, 0.1)
+    weight[np.flatnonzero(walk.stance)[3]] = 0.6  # some weights in between
+    one = concat_rows(stream_rows(walk, weight, 1)[0])
+    many = concat_rows(stream_rows(walk, weight, 53)[0])
+    for name in ("p_l", "q_lb", "b_a"):
+        np.testing.assert_array_equal(one[name], many[name])
+    k0 = int(np.flatnonzero(weight > 0.5)[0])
+    cut = walk.select(slice(k0, None))
+    ref = ekf_trajectory(cut, weight[k0:], gravity=G, soft=True)
+    assert_rows_equal(one, ref, atol=1e-9)
+
+
+def test_stream_of_a_walk_all_in_stance_starts_at_its_end_and_equals_the_batch_filter():
+    r_lb = rotation([0.2, -0.1, 0])
+    n = 300
+    t = np.arange(n) / 200.0
+    walk = make_walk(t, np.zeros((n, 3)), np.tile(r_lb.T @ -G_L, (n, 1)), load_array("mimu22bt"),
+                     np.ones(n, bool))  # fmt: skip
+    rows, _ = stream_rows(walk, np.ones(n), 50)
+    assert len(rows) == 1  # held until the end of the input: the stance phase never ended
+    assert_rows_equal(concat_rows(rows), ekf_trajectory(walk, walk.stance, gravity=G), 1e-12)
+
+
+def test_stream_without_stance_and_with_bad_times_is_refused():
+    from pdr.ekf.filter import EkfStream
+    from pdr.errors import PdrError
+
+    walk, _ = translation_walk(np.eye(3), strides=1)
+    est = EkfStream(walk.array, G)
+    upd = est.push(walk.t[:50], walk.gyr[:50], walk.acc[:50], np.zeros(50))
+    assert upd.head is None and upd.final is None
+    with pytest.raises(PdrError, match="no stance sample in 50 samples"):
+        est.finish()
+    est = EkfStream(walk.array, G)
+    est.push(walk.t[:5], walk.gyr[:5], walk.acc[:5], np.ones(5))
+    with pytest.raises(PdrError, match="strictly increasing"):
+        est.push(walk.t[4:6], walk.gyr[4:6], walk.acc[4:6], np.ones(2))
+
+
+def test_ekf_trajectory_equals_run_ekf_on_a_batch(moving_start_walk):
+    walk = moving_start_walk
+    tr = ekf_trajectory(walk, walk.stance, gravity=G)
+    res = run_ekf(to_batch([walk]), torch.from_numpy(walk.stance)[None], gravity=G)
+    np.testing.assert_array_equal(tr.p_l, res.p_l[0].numpy())
+    np.testing.assert_array_equal(tr.q_lb, res.q_lb[0].numpy())
+    np.testing.assert_array_equal(tr.std["std_yaw"], res.std_yaw[0].numpy())
+    b_g = np.einsum("kij,tj->tki", walk.array.r_sb, res.b_g[0].numpy())
+    np.testing.assert_allclose(tr.b_g, b_g, rtol=0, atol=1e-15)
+
+
+def test_the_numpy_filter_imports_and_runs_without_torch(tmp_path):
+    import subprocess
+    import sys
+
+    walk, _ = translation_walk(np.eye(3), strides=1)
+    np.savez(tmp_path / "w.npz", t=walk.t, gyr=walk.gyr, acc=walk.acc, stance=walk.stance)
+    script = f"""
+import sys
+sys.modules["torch"] = None  # import torch raises ImportError
+import numpy as np
+from pdr.data.array import load_array
+from pdr.data.walk import Walk
+from pdr.ekf.filter import EkfStream, ekf_trajectory
+d = np.load({str(tmp_path / "w.npz")!r})
+walk = Walk(t=d["t"], gyr=d["gyr"], acc=d["acc"], array=load_array("mimu22bt"))
+est = EkfStream(walk.array, 9.81)
+rows = est.push(d["t"], d["gyr"], d["acc"], d["stance"].astype(float)).head
+ref = ekf_trajectory(walk, d["stance"], gravity=9.81)
+assert np.array_equal(rows.p_l, ref.p_l), "stream != batch"
+print("ok", [m for m in sys.modules if m.split(".")[0] == "torch" and sys.modules[m]])
+"""
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["ok", "[]"]
