@@ -1,7 +1,8 @@
-"""``python -m training fit|trajectory|export|latency|downstream …``: train and ship detectors.
+"""``python -m training fit|trajectory|export|quantize|latency|downstream …``: detectors.
 
 ``fit`` trains on the labels (LightningCLI), ``trajectory`` fine-tunes on the trajectory
-(``training/trajectory.py``), ``export`` writes the ONNX model and its card.
+(``training/trajectory.py``), ``export`` writes the ONNX model and its card, ``quantize`` its
+int8 version (``training/quantize.py``).
 
 ``fit``/``validate``/… go to LightningCLI, which needs the ``train`` extra (lightning, onnx,
 ``jsonargparse[signatures]``). Relative paths in a config (``runs/tcn``, …) are relative to the
@@ -37,7 +38,7 @@ def torch_threads() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Dispatch to the export, latency and downstream tools, or LightningCLI."""
+    """Dispatch to the export, quantize, latency and downstream tools, or LightningCLI."""
     args = sys.argv[1:] if argv is None else argv
     missing = missing_requirements()
     if missing:
@@ -51,6 +52,10 @@ def main(argv: list[str] | None = None) -> int:
         from training.export import main as export_main
 
         return export_main(args[1:])
+    if args and args[0] == "quantize":
+        from training.quantize import main as quantize_main
+
+        return quantize_main(args[1:])
     if args and args[0] == "latency":
         from training.latency import main as latency_main
 

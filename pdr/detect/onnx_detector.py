@@ -11,8 +11,13 @@ stance decision is ready ``lookahead`` samples after its sample arrived (the lat
 and :class:`StanceStream` reproduces the whole-sequence output chunk by chunk by carrying a tail
 of raw samples (for the features) and of features (for the network's receptive field).
 :class:`ResampledStanceStream` streams readings at any other rate or with irregular time stamps
-(causal anti-aliasing and interpolation onto the model's grid and back); both state their
-``latency_s``.
+(causal anti-aliasing and interpolation onto the model's grid and back). Both have one
+interface, ``push(gyr, acc, t=None)``, ``flush()`` and ``latency_s``;
+:meth:`OnnxStanceDetector.stream` picks the class from the nominal rate, and a
+:class:`StanceStream` given irregular time stamps routes itself through the resampled path.
+
+Any stance model file works here, e.g. the shipped int8 quantization
+``models/stance_detector_int8.onnx`` (``python -m training quantize``; same card contract).
 
 This module takes arrays, never a :class:`pdr.data.walk.Walk` (that module imports torch).
 """
@@ -173,41 +178,137 @@ class OnnxStanceDetector:
     ) -> StanceStream | ResampledStanceStream:
         """Start a streaming detector for readings at ``rate_hz`` (Hz; None: the model's rate).
 
-        Within :data:`RATE_TOLERANCE` of the model's rate (or None): a :class:`StanceStream`
-        (readings taken as uniform at the model's rate); otherwise a
-        :class:`ResampledStanceStream`, which takes time stamps. Both state ``latency_s``.
+        Both kinds of stream have the same interface: ``push(gyr, acc, t=None)`` (readings
+        ``(n, K, 3)``, optional time stamps ``(n,)`` s; returns the probabilities of the next
+        input samples, one per sample, in order), ``flush()`` (the rest) and ``latency_s``.
+
+        Within :data:`RATE_TOLERANCE` of the model's rate (or None): a :class:`StanceStream`,
+        which takes the readings as uniform at the model's rate while their time stamps are
+        regular and routes the stream through the resampled path once they are not (a dropped
+        sample, a pause, strong jitter: :data:`REGULAR_TOLERANCE`, :data:`IRREGULAR_RUN`);
+        otherwise a :class:`ResampledStanceStream`. Which path a sample takes depends on the
+        time stamps only, never on the chunking.
         """
-        if rate_hz is None or abs(rate_hz / self.rate_hz - 1.0) <= RATE_TOLERANCE:
-            return StanceStream(self, r_sb, gravity)
-        if not (np.isfinite(rate_hz) and rate_hz > 0):
+        if rate_hz is not None and not (np.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz must be a positive number of Hz, got {rate_hz}")
+        if rate_hz is None or abs(rate_hz / self.rate_hz - 1.0) <= RATE_TOLERANCE:
+            return StanceStream(self, r_sb, gravity, rate_hz)
         return ResampledStanceStream(self, r_sb, gravity, float(rate_hz))
+
+
+REGULAR_TOLERANCE = 0.25
+"""A :class:`StanceStream` time stamp is on the grid where it lies within this fraction of the
+nominal period ``1 / rate_hz`` of where the grid expects it: a whole number of periods after the
+grid's last point (at 200 Hz: within 1.25 ms). Time stamps rounded to 1 ms are on it."""
+GRID_GAIN = 0.5
+"""How far the grid moves towards each time stamp on it (the grid's next point is expected
+one period after ``expected + GRID_GAIN * (t - expected)``): it follows a clock that runs off the
+nominal rate (5 % off: the time stamps stay 0.1 period from the grid) and is moved only half-way
+by a late or early sample."""
+IRREGULAR_RUN = 3
+"""Time stamps off the grid in a row that switch a :class:`StanceStream` to the resampled path.
+Fewer are jitter (a late or early sample, the next ones back on the grid: the uniform path
+takes them as they come); this many is a dropped sample, a pause or a change of rate."""
+
+
+def _check_times(t, n: int, t_last: float, n_before: int) -> np.ndarray:
+    """``t`` as ``(n,)`` float64 after ``t_last``; ValueError unless finite and increasing."""
+    t = np.asarray(t, dtype=np.float64)
+    if t.shape != (n,):
+        raise ValueError(f"t must be ({n},) like the readings, got {t.shape}")
+    prev = np.concatenate([[t_last], t[:-1]])
+    bad = np.flatnonzero(~(t > prev) | ~np.isfinite(t))
+    if len(bad):
+        j = int(bad[0])
+        raise ValueError(
+            f"sample {n_before + j}: t = {t[j]:.9g} s is not after the previous sample's "
+            f"{prev[j]:.9g} s: time stamps must be finite and increase"
+        )
+    return t
+
+
+def _readings(gyr, acc, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``gyr, acc`` as float64 ``(n, K, 3)``; ValueError on another shape."""
+    gyr = np.asarray(gyr, dtype=np.float64)
+    acc = np.asarray(acc, dtype=np.float64)
+    n = gyr.shape[0] if gyr.ndim else 0
+    if gyr.shape != (n, k, 3) or acc.shape != gyr.shape:
+        raise ValueError(f"gyr and acc must be (n, {k}, 3), got {gyr.shape} and {acc.shape}")
+    return gyr, acc
 
 
 class StanceStream:
     """Chunked inference that gives exactly the whole-sequence output of ``predict_proba``.
 
-    :meth:`push` takes the next readings and returns the probabilities that are ready (every
-    sample but the last ``lookahead`` seen so far); :meth:`flush` ends the walk and returns the
-    rest. Concatenated, the outputs equal :meth:`OnnxStanceDetector.predict_proba` on the whole
-    walk. Readings are assumed to be at the model's rate (no time stamps are checked here).
+    :meth:`push` takes the next readings (with or without time stamps) and returns the
+    probabilities that are ready (every sample but the last ``lookahead`` seen so far);
+    :meth:`flush` ends the walk and returns the rest. Concatenated, the outputs equal
+    :meth:`OnnxStanceDetector.predict_proba` on the whole walk (to float rounding), whatever the
+    chunking, as long as the time stamps are regular: the readings are taken as uniform at the
+    model's rate, and time stamps are only checked (finite, increasing, on the grid of the
+    nominal period ``1 / rate_hz``: :data:`REGULAR_TOLERANCE`; a lone late or early sample is
+    jitter and taken as it comes).
+
+    At the :data:`IRREGULAR_RUN`-th time stamp off the grid in a row (a dropped sample, a
+    pause, a change of rate, strong jitter) the stream switches for good to the resampled path:
+    a :class:`ResampledStanceStream` at ``rate_hz`` is started on the last :attr:`history`
+    readings before it with their time stamps (so its features and network start warm) and
+    gives the probabilities of every sample whose probability was not out yet and of all
+    later ones; the output stays one probability per input sample, in order, and independent
+    of the chunking (the switch depends on the time stamps only). Readings pushed without time
+    stamps are taken at ``1 / rate_hz`` after the previous one (the first at 0 s).
 
     Attributes:
-        latency_s: s, ``lookahead / rate_hz``: a sample's probability is out once the
-            ``lookahead`` samples after it have been pushed.
+        rate_hz: the nominal input rate, Hz (within :data:`RATE_TOLERANCE` of the model's).
+        latency_s: s, a sample's probability is out once the readings up to ``latency_s``
+            after it have been pushed: ``lookahead / model rate`` (0.040 s for the shipped
+            model), that of the :class:`ResampledStanceStream` once switched (0.050 s at
+            200 Hz with regular time stamps; see its docstring).
+        resampled_from: index of the first sample of the resampled path (None: uniform so
+            far).
     """
 
-    def __init__(self, detector: OnnxStanceDetector, r_sb: np.ndarray, gravity: float | None):
+    def __init__(
+        self,
+        detector: OnnxStanceDetector,
+        r_sb: np.ndarray,
+        gravity: float | None,
+        rate_hz: float | None = None,
+    ):
         self._det = detector
         self._r_sb = np.asarray(r_sb, dtype=np.float64)
         self._gravity = gravity
+        self.rate_hz = detector.rate_hz if rate_hz is None else float(rate_hz)
         k = self._r_sb.shape[0]
+        self._k = k
+        self._keep = feature_context(detector.window)
+        #: readings kept for a switch to the resampled path: the features' context, the
+        #: network's receptive field and the look-ahead
+        self.history = self._keep + detector.receptive_field + detector.lookahead
         self._gyr = np.zeros((0, k, 3))
         self._acc = np.zeros((0, k, 3))
+        self._t = np.zeros(0)  # time stamps of the readings kept
         self._feat = np.zeros((0, len(detector.card["features"])), dtype=np.float32)
         self._skip = detector.lookahead  # outputs that belong to samples before the first
+        self._n, self._t_last = 0, -np.inf  # samples so far, time of the last one
+        self._anchor = (0, 0.0)  # (index, time) of the last given time stamp
         self._closed = False
-        self.latency_s = detector.lookahead / detector.rate_hz
+        self._resampled: ResampledStanceStream | None = None
+        self.resampled_from: int | None = None
+        self._discard = 0  # outputs of the resampled path that were out already
+        self._ref: tuple[int, float] | None = None  # (index, time) of the grid's last point
+        self._off = 0  # time stamps off the grid in a row, up to the last one
+        self._latency_s = detector.lookahead / detector.rate_hz
+
+    @property
+    def latency_s(self) -> float:
+        """s, see the class docstring (it grows once the stream is resampled)."""
+        return self._latency_s if self._resampled is None else self._resampled.latency_s
+
+    @property
+    def resampled(self) -> bool:
+        """Whether an irregular time stamp has switched the stream to the resampled path."""
+        return self._resampled is not None
 
     def _emit(self, new_features: np.ndarray) -> np.ndarray:
         n = new_features.shape[0]
@@ -218,23 +319,93 @@ class StanceStream:
         self._skip -= drop
         return p[drop:]
 
-    def push(self, gyr: np.ndarray, acc: np.ndarray) -> np.ndarray:
-        """Add readings ``gyr, acc: (n, K, 3)`` (S_i frames); returns the ready probabilities."""
+    def _drop(self, p: np.ndarray) -> np.ndarray:
+        drop = min(self._discard, len(p))
+        self._discard -= drop
+        return p[drop:]
+
+    def push(self, gyr: np.ndarray, acc: np.ndarray, t: np.ndarray | None = None) -> np.ndarray:
+        """Add readings ``gyr, acc: (n, K, 3)`` (S_i frames) at times ``t (n,)`` s.
+
+        ``t`` None: ``1 / rate_hz`` after the previous sample (the first at 0 s).
+        Returns the ``(m,)`` float32 probabilities of the next ``m`` input samples.
+
+        Raises:
+            ValueError: readings not ``(n, K, 3)``, or a time stamp not after the previous one.
+        """
         if self._closed:
             raise RuntimeError("this stream was flushed; start a new one")
-        n = int(np.shape(gyr)[0])
+        if self._resampled is not None:
+            return self._drop(self._resampled.push(gyr, acc, t))
+        gyr, acc = _readings(gyr, acc, self._k)
+        n = gyr.shape[0]
         if n == 0:
             return np.zeros(0, dtype=np.float32)
-        g = np.concatenate([self._gyr, np.asarray(gyr, dtype=np.float64)])
-        a = np.concatenate([self._acc, np.asarray(acc, dtype=np.float64)])
-        feats = self._det.features(g, a, self._r_sb, self._gravity)[g.shape[0] - n :]
-        keep = feature_context(self._det.window)
-        self._gyr, self._acc = g[-keep:], a[-keep:]
+        if t is None:  # on a grid of their own: it starts again at the last one
+            i0, t0 = self._anchor
+            t, irregular = t0 + (self._n + np.arange(n) - i0) / self.rate_hz, n
+            self._ref, self._off = (self._n + n - 1, float(t[-1])), 0
+        else:
+            t = _check_times(t, n, self._t_last, self._n)
+            self._anchor = (self._n + n - 1, float(t[-1]))
+            irregular = self._first_irregular(t)
+        p = self._push_uniform(gyr[:irregular], acc[:irregular], t[:irregular])
+        if irregular == n:
+            return p
+        return np.concatenate([p, self._switch(gyr[irregular:], acc[irregular:], t[irregular:])])
+
+    def _first_irregular(self, t: np.ndarray) -> int:
+        """Index in ``t`` of the sample that switches to the resampled path (``len(t)``: none).
+
+        Follows the grid sample by sample (:data:`REGULAR_TOLERANCE`, :data:`GRID_GAIN`,
+        :data:`IRREGULAR_RUN`): the same decisions whatever the chunking.
+        """
+        period = 1.0 / self.rate_hz
+        i0 = self._n
+        i_ref, t_ref = self._ref or (i0 - 1, float(t[0]) - period)  # one period before the first
+        off = self._off
+        for k, t_k in enumerate(t.tolist()):
+            expected = t_ref + (i0 + k - i_ref) * period
+            if abs(t_k - expected) <= REGULAR_TOLERANCE * period:
+                i_ref, t_ref, off = i0 + k, expected + GRID_GAIN * (t_k - expected), 0
+            else:
+                off += 1
+                if off >= IRREGULAR_RUN:
+                    return k
+        self._ref, self._off = (i_ref, t_ref), off
+        return len(t)
+
+    def _push_uniform(self, gyr: np.ndarray, acc: np.ndarray, t: np.ndarray) -> np.ndarray:
+        n = gyr.shape[0]
+        if n == 0:
+            return np.zeros(0, dtype=np.float32)
+        g = np.concatenate([self._gyr, gyr])
+        a = np.concatenate([self._acc, acc])
+        ctx = slice(max(g.shape[0] - n - self._keep, 0), None)  # the features' context
+        feats = self._det.features(g[ctx], a[ctx], self._r_sb, self._gravity)[-n:]
+        self._gyr, self._acc = g[-self.history :], a[-self.history :]
+        self._t = np.concatenate([self._t, t])[-self.history :]
+        self._n, self._t_last = self._n + n, float(t[-1])
         return self._emit(feats)
 
+    def _switch(self, gyr: np.ndarray, acc: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Go on on the resampled path, started on the readings kept (see the class)."""
+        rs = ResampledStanceStream(self._det, self._r_sb, self._gravity, self.rate_hz)
+        self.resampled_from = self._n
+        pending = min(self._n, self._det.lookahead)  # samples whose probability is not out
+        self._discard = len(self._t) - pending
+        p = rs.push(self._gyr, self._acc, self._t) if len(self._t) else np.zeros(0, np.float32)
+        self._resampled = rs
+        self._gyr = self._acc = self._t = self._feat = None  # no longer needed
+        return self._drop(np.concatenate([p, rs.push(gyr, acc, t)]))
+
     def flush(self) -> np.ndarray:
-        """End of the walk: the probabilities of the last ``lookahead`` samples."""
+        """End of the walk: the probabilities of the samples whose probability is not out."""
+        if self._closed:  # flushed already: nothing is left
+            return np.zeros(0, dtype=np.float32)
         self._closed = True
+        if self._resampled is not None:
+            return self._drop(self._resampled.flush())
         pad = np.zeros((self._det.lookahead, self._feat.shape[1]), dtype=np.float32)
         return self._emit(pad)
 
@@ -432,17 +603,7 @@ class ResampledStanceStream:
         if t is None:
             i0, t0 = self._anchor
             return t0 + (self._n + np.arange(n) - i0) / self.rate_hz
-        t = np.asarray(t, dtype=np.float64)
-        if t.shape != (n,):
-            raise ValueError(f"t must be ({n},) like the readings, got {t.shape}")
-        prev = np.concatenate([[self._t_last], t[:-1]])
-        bad = np.flatnonzero(~(t > prev) | ~np.isfinite(t))
-        if len(bad):
-            j = int(bad[0])
-            raise ValueError(
-                f"sample {self._n + j}: t = {t[j]:.9g} s is not after the previous sample's "
-                f"{prev[j]:.9g} s: time stamps must be finite and increase"
-            )
+        t = _check_times(t, n, self._t_last, self._n)
         self._anchor = (self._n + n - 1, float(t[-1]))
         return t
 
@@ -457,13 +618,8 @@ class ResampledStanceStream:
         """
         if self._closed:
             raise RuntimeError("this stream was flushed; start a new one")
-        gyr = np.asarray(gyr, dtype=np.float64)
-        acc = np.asarray(acc, dtype=np.float64)
-        n = gyr.shape[0] if gyr.ndim else 0
-        if gyr.shape != (n, self._k, 3) or acc.shape != gyr.shape:
-            raise ValueError(
-                f"gyr and acc must be (n, {self._k}, 3), got {gyr.shape} and {acc.shape}"
-            )
+        gyr, acc = _readings(gyr, acc, self._k)
+        n = gyr.shape[0]
         if n == 0:
             return np.zeros(0, dtype=np.float32)
         t = self._times(n, t)

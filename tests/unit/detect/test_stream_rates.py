@@ -159,3 +159,129 @@ def test_time_stamps_must_increase(det):
     assert len(s.push(x, x)) + len(s.flush()) == 6  # t=None after 0.02 s: 0.03, 0.04, 0.05
     with pytest.raises(RuntimeError, match="flushed"):
         s.push(x, x)
+
+
+def stream_all(det, t, gyr, acc, chunk, rate=None):
+    """Stream with time stamps (None: without) in chunks of ``chunk``; (probabilities, stream)."""
+    s = det.stream(np.eye(3)[None], rate_hz=rate)
+    parts = [
+        s.push(gyr[i : i + chunk], acc[i : i + chunk], None if t is None else t[i : i + chunk])
+        for i in range(0, len(gyr), chunk)
+    ]
+    return np.concatenate([*parts, s.flush()]), s
+
+
+def test_stance_stream_takes_regular_time_stamps_and_ignores_them(det):
+    w = sim(200.0)
+    plain, _ = stream_all(det, None, w.gyr, w.acc, 100)
+    for chunk in (1, 7, 100):
+        p, s = stream_all(det, w.t, w.gyr, w.acc, chunk, rate=200.0)
+        assert type(s) is StanceStream and not s.resampled and s.resampled_from is None
+        assert s.latency_s == det.lookahead / det.rate_hz
+        np.testing.assert_array_equal(p, plain)
+    np.testing.assert_allclose(plain, det.predict_proba(w.t, w.gyr, w.acc, np.eye(3)[None]),
+                               atol=1e-6)  # fmt: skip
+    # time stamps rounded to 1 ms at 205 Hz (intervals of 4 and 5 ms) are regular too
+    w205 = sim(205.0)
+    t_ms = np.round(w205.t, 3)
+    assert set(np.round(np.diff(t_ms), 3)) == {0.004, 0.005}
+    p, s = stream_all(det, t_ms, w205.gyr, w205.acc, 7, rate=205.0)
+    assert not s.resampled
+    np.testing.assert_array_equal(p, stream_all(det, None, w205.gyr, w205.acc, 7)[0])
+
+
+def test_late_or_early_samples_and_a_clock_off_its_rate_stay_on_the_uniform_path(det):
+    # as in the pyshoe walks: a sample late by 0.7 period, the next one on time; one late by
+    # 0.55 and the next by 0.76; one early by 0.35; and a clock 4 % slow
+    w = sim(200.0)
+    k = np.arange(w.n_samples)
+    t = k / 200.0 * 1.04
+    for i, late in ((300, 0.7), (700, 0.55), (701, 0.76), (1200, -0.35)):
+        t[i] += late / 200.0 * 1.04
+    p, s = stream_all(det, t, w.gyr, w.acc, 7, rate=200.0)
+    assert not s.resampled
+    np.testing.assert_array_equal(p, stream_all(det, None, w.gyr, w.acc, 7)[0])
+
+
+def irregular_200hz():
+    """The 10-s walk at 200 Hz with 2 % of the samples dropped and a 0.3-s pause at 5 s."""
+    sensors = SensorConfig(drop=0.02, jitter=0.05 / 200)
+    w = simulate_preset("random", duration=10.0, seed=2, rate=200.0, array="single",
+                        sensors=sensors)  # fmt: skip
+    keep = (w.t < 5.0) | (w.t >= 5.3)
+    fields = ("t", "gyr", "acc", "stance")
+    return dataclasses.replace(w, **{f: getattr(w, f)[keep] for f in fields})
+
+
+def test_irregular_200_hz_time_stamps_take_the_resampled_path(det):
+    w = irregular_200hz()
+    n = w.n_samples
+    period = np.diff(w.t) * 200.0
+    drop = int(np.flatnonzero(period > 1.5)[0]) + 1  # the first sample after a dropped one
+    assert 10 < drop < n // 2 and period.max() > 50  # a dropped sample early, the pause later
+    whole, s = stream_all(det, w.t, w.gyr, w.acc, n, rate=200.0)
+    assert type(s) is StanceStream and s.resampled
+    # the third sample off the grid in a row switches
+    first = s.resampled_from
+    assert first == drop + 2, (first, drop)
+    assert whole.dtype == np.float32 and whole.shape == (n,) and np.isfinite(whole).all()
+    # the output does not depend on the chunking, the switch included
+    for chunk in (1, 7, first, 100):
+        np.testing.assert_array_equal(stream_all(det, w.t, w.gyr, w.acc, chunk, 200.0)[0], whole)
+    # before the switch it is the uniform path's (the whole-walk output); the probabilities not
+    # out at the switch come from the resampled path, started warm on the samples before it
+    uniform = det.predict_proba(w.t, w.gyr, w.acc, np.eye(3)[None])
+    out = first - det.lookahead
+    np.testing.assert_array_equal(whole[:out], uniform[:out])
+    np.testing.assert_allclose(whole[out:first], uniform[out:first], atol=1e-3)
+    assert det.lookahead / det.rate_hz < s.latency_s < 0.1
+    # and it detects the stance as well as on the regular walk, the pause left out
+    regular, _ = stream_all(det, None, sim(200.0).gyr, sim(200.0).acc, 20)
+    assert abs(f1(w, whole, det.threshold) - f1(sim(200.0), regular, det.threshold)) < 0.03
+
+
+def test_a_resampled_stance_stream_keeps_its_stated_latency_and_causality(det):
+    w = irregular_200hz()
+    p, s = stream_all(det, w.t, w.gyr, w.acc, 20, rate=200.0)
+    t_c = 4.0
+    early, late = w.t <= t_c, w.t > t_c + s.latency_s
+    s2 = det.stream(np.eye(3)[None], rate_hz=200.0)
+    out = s2.push(w.gyr[~late], w.acc[~late], w.t[~late])
+    assert s2.resampled and len(out) >= early.sum()
+    np.testing.assert_array_equal(out[: early.sum()], p[early])
+
+
+def test_stance_stream_checks_its_time_stamps(det):
+    s = det.stream(np.eye(3)[None])
+    x = np.zeros((3, 1, 3))
+    s.push(x, x, np.array([0.0, 0.005, 0.01]))
+    with pytest.raises(ValueError, match=r"sample 5: t = 0.015 s is not after .* 0.02 s"):
+        s.push(x, x, np.array([0.015, 0.02, 0.015]))
+    with pytest.raises(ValueError, match=r"t must be \(3,\)"):
+        s.push(x, x, np.array([0.015, 0.02]))
+    with pytest.raises(ValueError, match=r"gyr and acc must be \(n, 1, 3\)"):
+        s.push(np.zeros((3, 2, 3)), np.zeros((3, 2, 3)))
+    assert not s.resampled
+    assert len(s.push(x, x)) + len(s.flush()) == 6  # t=None: 0.015, 0.02, 0.025 s
+    assert len(s.flush()) == 0
+    with pytest.raises(RuntimeError, match="flushed"):
+        s.push(x, x)
+
+
+def test_real_200_hz_walks_stream_as_they_run_whole(det, shared_data):
+    # the pyshoe validation walks, with their own time stamps (late-then-early samples of up
+    # to 1.36 periods in two of them): no switch, and the stream is the whole-walk output
+    from pdr.bench.datasets import load_walks
+    from pdr.detect.scores import PYSHOE_VALIDATION
+
+    walks = load_walks("pyshoe", PYSHOE_VALIDATION, root=shared_data)
+    jittery = [w for w in walks if np.abs(np.diff(w.t) * 200.0 - 1.0).max() > 0.25]
+    assert len(jittery) == 2
+    for w in walks:
+        g = w.gravity()
+        s = det.stream(w.array.r_sb, gravity=g, rate_hz=w.rate)
+        parts = [s.push(w.gyr[i : i + 20], w.acc[i : i + 20], w.t[i : i + 20])
+                 for i in range(0, w.n_samples, 20)]  # fmt: skip
+        assert not s.resampled, w.name
+        whole = det.predict_proba(w.t, w.gyr, w.acc, w.array.r_sb, gravity=g)
+        np.testing.assert_allclose(np.concatenate([*parts, s.flush()]), whole, atol=1e-5)
