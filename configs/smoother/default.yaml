@@ -51,3 +51,9 @@ solver:                    # Levenberg-Marquardt, rules in pdr/smooth/solver.py
   chunk_nodes: 16384       # rows (nodes x sensors) linearized at a time (memory bound)
   linear_solver: auto      # auto (seq on CPU: in place, less memory; cr on GPU) | cr | seq
   num_threads: 1           # torch CPU threads (0: torch's); small blocks: see docs/performance.md
+online:                    # the fixed-lag smoother (pdr stream; docs/online.md), not the batch one
+  lag: 2.0                 # a sample's estimate is final this far behind the newest sample
+  lag_unit: strides        # strides (stance phases begun since) | seconds
+  max_lag_s: 10.0          # s, the window never keeps more (long standstills)
+  max_interval_s: 1.5      # s; an update at every stance onset, or after this much data
+  max_iterations: 1        # LM iterations per update (the last one: solver.max_iterations)

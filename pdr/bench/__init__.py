@@ -1,7 +1,8 @@
 """Benchmarks, and the process-memory helpers they share (Linux ``/proc``).
 
 :mod:`~pdr.bench.blocktri_bench` (the linear solve), :mod:`~pdr.bench.smoother_bench` (the whole
-smoother), :mod:`~pdr.bench.faults` (injected faults), :mod:`~pdr.bench.datasets` (the data sets).
+smoother), :mod:`~pdr.bench.faults` (injected faults), :mod:`~pdr.bench.datasets` (the data sets),
+:mod:`~pdr.bench.online_bench` (the fixed-lag smoother).
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ import argparse
 
 #: Sections of ``pdr bench`` (:mod:`~pdr.bench.smoother_bench`), and those run by default.
 SECTIONS = ("solve", "cli", "smoother", "baselines", "array", "scaling", "batch", "long", "profile",
-            "faults")  # fmt: skip
+            "faults", "online")  # fmt: skip
 DEFAULT_SECTIONS = ("cli", "smoother", "baselines", "array", "scaling", "batch")
 
 

@@ -50,6 +50,9 @@ Sections (``--only`` picks some; the default runs all but ``solve``, ``long``, `
   a gap, an outlier, clipping, a dead sensor, a wrong ``R_SB``, a gyro scale error): ATE
   against the clean walk's, exit status, whether a warning named the fault
   (:mod:`pdr.bench.faults`, ``docs/faults.md``); its table under the JSON's ``"faults"`` key.
+* ``online``: the fixed-lag smoother (:mod:`pdr.bench.online_bench`): real-time factor, update
+  time and latency on the acceptance walk, and (not with ``--quick``) accuracy against lag on
+  it and the shared real walks; under the JSON's ``"online"`` key (``docs/online.md``).
 
 JSON written by ``--json FILE`` (schema ``"pdr-bench/2"``: ``pdr-bench/1`` of
 :mod:`pdr.bench.blocktri_bench` plus the groups and keys below)::
@@ -75,7 +78,8 @@ JSON written by ``--json FILE`` (schema ``"pdr-bench/2"``: ``pdr-bench/1`` of
         "error": str | null, ...}],
      "summary": [                          # the targets of the issue (met: null with --quick
        {"name": str, "value": float | null, "target": str, "met": bool | null}],  # or absent)
-     "faults": {"plan": {...}, "rows": [...]}}  # the faults section: see pdr.bench.faults
+     "faults": {"plan": {...}, "rows": [...]},  # the faults section: see pdr.bench.faults
+     "online": {"speed": {...}, "accuracy": [...]}}  # see pdr.bench.online_bench
 """
 
 from __future__ import annotations
@@ -797,6 +801,13 @@ def run(
         from pdr.bench.faults import FULL_FAULTS, QUICK_FAULTS, run_faults
 
         faults = run_faults(QUICK_FAULTS if quick else FULL_FAULTS, log)
+    online = None
+    if "online" in sections:
+        from pdr.bench import online_bench
+
+        online = {"speed": online_bench.speed()}
+        if not quick:
+            online["accuracy"] = online_bench.accuracy(online_bench.LAGS)
     summary = summarize(results, quick)
     for s in summary if results else []:
         value = "n/a" if s["value"] is None else f"{s['value']:.4g}"
@@ -806,6 +817,8 @@ def run(
            "summary": summary}  # fmt: skip
     if faults is not None:
         out["faults"] = faults
+    if online is not None:
+        out["online"] = online
     return out
 
 

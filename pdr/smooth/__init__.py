@@ -12,17 +12,21 @@ out), :mod:`~pdr.smooth.implicit` (the optimum's gradient in the stance weights)
 :mod:`~pdr.smooth.device` (device helpers).
 """
 
-from pdr.smooth.api import (
+from pdr.extras import require
+
+require("torch", "pdr.smooth (the smoother)")
+
+from pdr.smooth.api import (  # noqa: E402
     SmootherOutput,
     SmoothResult,
     initial_state,
     smooth,
     smooth_batch,
 )
-from pdr.smooth.config import SmootherConfig
-from pdr.smooth.problem import JacobianCheck, check_jacobians
-from pdr.smooth.solver import IterationInfo, Status
-from pdr.smooth.state import SmootherState
+from pdr.smooth.config import SmootherConfig  # noqa: E402
+from pdr.smooth.problem import JacobianCheck, check_jacobians  # noqa: E402
+from pdr.smooth.solver import IterationInfo, Status  # noqa: E402
+from pdr.smooth.state import SmootherState  # noqa: E402
 
 __all__ = [
     "IterationInfo",

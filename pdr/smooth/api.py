@@ -294,12 +294,12 @@ def smooth_batch(
     """
     cfg = config or SmootherConfig()
     threads = cfg.solver.num_threads if batch.t.device.type == "cpu" else 0
-    with _torch_threads(threads):
+    with torch_threads(threads):
         return _smooth_batch(batch, stance, cfg, gravity, initial, callback)
 
 
 @contextlib.contextmanager
-def _torch_threads(count: int) -> Iterator[None]:
+def torch_threads(count: int) -> Iterator[None]:
     """Run with ``count`` torch CPU threads (0: unchanged), then restore the previous count."""
     before = torch.get_num_threads()
     if count:
@@ -360,33 +360,49 @@ def dropped_sensors(walk: Walk) -> list[int]:
     return sorted(set(walk.dropped_sensors) | set(np.flatnonzero(silent).tolist()))
 
 
-def _walk_result(out: SmootherOutput, i: int, walk: Walk, stance: np.ndarray) -> SmoothResult:
-    """Cut walk ``i`` out of a batch result; a dropped sensor's biases become NaN."""
-    m = walk.n_samples
-    s = out.state
-    dropped = dropped_sensors(walk)
+def trajectory_rows(
+    state: SmootherState,
+    std: Marginals,
+    i: int,
+    rows: slice,
+    t: np.ndarray,
+    stance: np.ndarray,
+    dropped: list[int] = (),
+) -> Trajectory:
+    """Nodes ``rows`` of walk ``i`` as a trajectory with its ``std_*`` columns.
+
+    ``t``, ``stance``: those rows' times (s) and stance weights; a ``dropped`` sensor's biases
+    and their std are NaN. Without a positive definite H (``std.ok`` False) no std columns.
+    """
 
     def np_(x: Tensor) -> np.ndarray:
-        return x[i, :m].detach().cpu().numpy().astype(np.float64)
+        return x[i, rows].detach().cpu().numpy().astype(np.float64)
 
-    std = {}
-    if bool(out.std.ok[i]):
+    out = {}
+    if bool(std.ok[i]):
         for j, axis in enumerate(_AXES):
-            std[f"std_p{axis}"] = np_(out.std.p_l[..., j])
-        std["std_yaw"] = np_(out.std.yaw)
-        for name, key in (("bg", out.std.b_g), ("ba", out.std.b_a)):
-            for k in range(walk.n_sensors):
+            out[f"std_p{axis}"] = np_(std.p_l[..., j])
+        out["std_yaw"] = np_(std.yaw)
+        for name, key in (("bg", std.b_g), ("ba", std.b_a)):
+            for k in range(state.n_sensors):
                 for j, axis in enumerate(_AXES):
-                    std[f"std_{name}{k}_{axis}"] = np_(key[:, :, k, j])
+                    out[f"std_{name}{k}_{axis}"] = np_(key[:, :, k, j])
                     if k in dropped:
-                        std[f"std_{name}{k}_{axis}"][:] = np.nan
-    b_g, b_a = np_(s.b_g), np_(s.b_a)
-    b_g[:, dropped] = np.nan
-    b_a[:, dropped] = np.nan
-    traj = Trajectory(
-        t=walk.t.copy(), p_l=np_(s.p_l), q_lb=np_(s.q_lb), v_l=np_(s.v_l), b_g=b_g, b_a=b_a,
-        stance=stance_mask(np.asarray(stance)), std=std,
+                        out[f"std_{name}{k}_{axis}"][:] = np.nan
+    b_g, b_a = np_(state.b_g), np_(state.b_a)
+    b_g[:, list(dropped)] = np.nan
+    b_a[:, list(dropped)] = np.nan
+    return Trajectory(
+        t=np.array(t, dtype=np.float64), p_l=np_(state.p_l), q_lb=np_(state.q_lb),
+        v_l=np_(state.v_l), b_g=b_g, b_a=b_a, stance=stance_mask(np.asarray(stance)), std=out,
     )  # fmt: skip
+
+
+def _walk_result(out: SmootherOutput, i: int, walk: Walk, stance: np.ndarray) -> SmoothResult:
+    """Cut walk ``i`` out of a batch result; a dropped sensor's biases become NaN."""
+    dropped = dropped_sensors(walk)
+    traj = trajectory_rows(out.state, out.std, i, slice(0, walk.n_samples), walk.t, stance,
+                           dropped)  # fmt: skip
     determined: dict = {"covariance_ok": bool(out.std.ok[i]), "ratio": {}, "weakly_determined": []}
     for name, col in (("b_g", "bg"), ("b_a", "ba")):
         ratio = out.bias_ratio[name][i].cpu().numpy()

@@ -56,6 +56,7 @@ Padded nodes (``H[k, k] = I``, no coupling, ``g_k = 0``) need no mask: they solv
 from __future__ import annotations
 
 import contextlib
+import functools
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -582,12 +583,21 @@ class _Blas:
         """BLAS on one thread: on blocks of this size threads only cost time (5× here, 2 cores).
 
         Without ``threadpoolctl`` (a source tree run on a bare machine) BLAS keeps its threads.
+        The libraries are found once per process (:func:`_blas_pools`: 1.5 ms a search here,
+        which short solves, e.g. the fixed-lag smoother's, would pay every call).
         """
-        try:
-            from threadpoolctl import threadpool_limits
-        except ImportError:
-            return contextlib.nullcontext()
-        return threadpool_limits(1, user_api="blas")
+        pools = _blas_pools()
+        return contextlib.nullcontext() if pools is None else pools.limit(limits=1)
+
+
+@functools.cache
+def _blas_pools():
+    """The loaded BLAS libraries as one threadpoolctl controller (None without threadpoolctl)."""
+    try:
+        from threadpoolctl import ThreadpoolController
+    except ImportError:
+        return None
+    return ThreadpoolController().select(user_api="blas")
 
 
 def sequential_cholesky(

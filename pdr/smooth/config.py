@@ -212,6 +212,44 @@ class SolverOptions:
                 raise ValueError(f"{name} must be >= {least}, got {getattr(self, name)}")
 
 
+LagUnit = Literal["strides", "seconds"]
+
+
+@dataclass(frozen=True)
+class OnlineOptions:
+    """The fixed-lag smoother (:mod:`pdr.smooth.fixed_lag`, ``pdr stream``).
+
+    Attributes:
+        lag: how far behind the newest sample a sample's estimate becomes final (it leaves
+            the window, marginalized into a prior on the rest): in stance phases begun since
+            (``strides``; fractions interpolate in time between their onsets) or in seconds;
+            0 makes every estimate final at its first update.
+        lag_unit: ``"strides"`` or ``"seconds"``.
+        max_lag_s: s; the window never keeps more than this behind the newest sample (a long
+            standstill has no stance onsets; this bounds the window's memory and time).
+        max_interval_s: s; an update at every stance onset, or when this much data has come in
+            since the last one (standing still, running).
+        max_iterations: LM iterations per update (the last update, at the end of the input,
+            runs up to ``solver.max_iterations``).
+    """
+
+    lag: float = 2.0
+    lag_unit: LagUnit = "strides"
+    max_lag_s: float = 10.0
+    max_interval_s: float = 1.5
+    max_iterations: int = 1
+
+    def __post_init__(self) -> None:
+        if not self.lag >= 0.0:
+            raise ValueError(f"lag must be >= 0, got {self.lag}")
+        for name in ("max_lag_s", "max_interval_s"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        _check_choice("lag_unit", self.lag_unit, ("strides", "seconds"))
+        if self.max_iterations < 1:
+            raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations}")
+
+
 @dataclass(frozen=True)
 class SmootherConfig:
     """All settings of the smoother.
@@ -234,6 +272,7 @@ class SmootherConfig:
             about 15 minutes the whole walk's system is too ill-conditioned in float64 for LM
             to make its way from the strapdown start (docs/performance.md, Long walks).
         start_overlap_s: s, the overlap of consecutive windows.
+        online: the fixed-lag smoother's window and cadence (not used by the batch smoother).
     """
 
     gravity: float = 9.81
@@ -248,6 +287,7 @@ class SmootherConfig:
     prior: Prior = field(default_factory=Prior)
     robust: Robust = field(default_factory=Robust)
     solver: SolverOptions = field(default_factory=SolverOptions)
+    online: OnlineOptions = field(default_factory=OnlineOptions)
 
     def __post_init__(self) -> None:
         _check_positive(self)

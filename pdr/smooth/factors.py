@@ -55,7 +55,7 @@ def _eye(like: Tensor, scale: float | Tensor = 1.0) -> Tensor:
     return (scale * eye).expand(*like.shape[:-1], 3, 3)
 
 
-def _inverse_right_jacobian(phi: Tensor) -> Tensor:
+def inverse_right_jacobian(phi: Tensor) -> Tensor:
     """Inverse right Jacobian ``J_r⁻¹(φ) = I + ½[φ]× + c(θ)[φ]×²`` of SO(3), θ = ‖φ‖ < π.
 
     ``Log(Exp(φ) Exp(ε)) ≈ φ + J_r⁻¹(φ) ε``; its transpose is ``J_l⁻¹(φ)``: ``Log(Exp(ε)
@@ -205,7 +205,7 @@ def orientation_dynamics_jacobian(
     phi = so3_log(quat_mul(quat_conj(q0), q1))
     scale = 0.5 * density * t**1.5
     r = (phi - t * omega0 - 0.5 * t * t * alpha0) / scale
-    j_inv = _inverse_right_jacobian(phi)
+    j_inv = inverse_right_jacobian(phi)
     blocks = (-j_inv.mT, _eye(phi, -dt), _eye(phi, -0.5 * dt * dt), j_inv)
     return r, torch.cat(blocks, -1) / scale[..., None]
 
@@ -260,7 +260,7 @@ def prior_orientation_jacobian(
     ``diag(1/σ) J_r⁻¹(φ) R(q_ref)``, from ``q ⊕ δθ ⊗ q_ref* = Exp(φ) Exp(R(q_ref) δθ)``.
     """
     phi = so3_log(quat_mul(q_lb, quat_conj(q_ref)))
-    jac = _inverse_right_jacobian(phi) @ quat_to_matrix(q_ref)
+    jac = inverse_right_jacobian(phi) @ quat_to_matrix(q_ref)
     return phi * inv_sigma, inv_sigma[..., None] * jac
 
 

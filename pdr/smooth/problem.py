@@ -211,6 +211,41 @@ class Linearization:
     grad: Tensor
 
 
+@dataclass(frozen=True)
+class NodePrior:
+    """A Gaussian prior on the first node, ``½ ‖R (x₀ ⊖ x̄) + e‖²``: marginalized nodes' information.
+
+    The fixed-lag smoother (:mod:`pdr.smooth.fixed_lag`) keeps what the nodes leaving its window
+    knew about the first remaining node as this prior: ``RᵀR`` is the Schur complement of their
+    Gauss-Newton system onto that node, ``Rᵀe`` the reduced gradient, both at the linearization
+    point ``x̄`` of the marginalization, which stays fixed (first-estimate Jacobians: the prior
+    is linear in the tangent difference ``x₀ ⊖ x̄``; its Jacobian in the perturbation of x₀ is
+    ``R`` with the rotation columns times ``J_r⁻¹(δθ)``).
+
+    Attributes:
+        mean: ``x̄``, a state of one walk and one node.
+        r: ``(n, n)`` upper triangular, in the tangent layout of :mod:`pdr.smooth.state`.
+        e: ``(n,)``.
+    """
+
+    mean: SmootherState
+    r: Tensor
+    e: Tensor
+
+    def residual(self, state: SmootherState) -> tuple[Tensor, Tensor]:
+        """``(r (1, n), J (1, n, n))`` at the first node of ``state`` (one walk), float64."""
+        first = SmootherState(**{name: state.variable(name)[:, :1]
+                                 for name in BODY_VARIABLES + SENSOR_VARIABLES})  # fmt: skip
+        delta = self.mean.local(first)[:, 0].to(SYSTEM_DTYPE)
+        r = delta @ self.r.mT + self.e
+        iq = tangent_index("q_lb", state.n_sensors)
+        jac = self.r.expand(len(delta), -1, -1).clone()
+        jac[..., iq : iq + 3] = jac[..., iq : iq + 3] @ F.inverse_right_jacobian(
+            delta[:, iq : iq + 3]
+        )
+        return r, jac
+
+
 def _robust(loss: str, scale: float, s2: Tensor) -> tuple[Tensor, Tensor]:
     """``(ρ(s²), ρ'(s²))`` of the robust loss on squared block norms (ρ(s²) = s² for none)."""
     c2 = scale * scale
@@ -230,13 +265,27 @@ class Problem:
     Attributes:
         factors: the factors.
         mask: ``(B, N)`` bool, real (not padded) nodes.
+        prior: a Gaussian prior on the first node (one walk), or None.
+        keep_constant: keep the constant factors' ``JᵀJ`` after the first linearization (False
+            for a problem linearized once or twice, e.g. a fixed-lag update: compacting it
+            costs more than assembling it again).
         timings: accumulated seconds, ``"residuals_jacobians"`` and ``"assembly"``.
     """
 
     def __init__(
-        self, factors: list[Factor], mask: Tensor, n_sensors: int, robust: Robust, chunk: int
+        self,
+        factors: list[Factor],
+        mask: Tensor,
+        n_sensors: int,
+        robust: Robust,
+        chunk: int,
+        prior: NodePrior | None = None,
+        keep_constant: bool = True,
     ):
+        if prior is not None and mask.shape[0] != 1:
+            raise ValueError("a node prior is for a problem of one walk")
         self.factors = factors
+        self.prior = prior
         self.mask = mask
         self.batch, self.nodes = mask.shape
         self.n_sensors = n_sensors
@@ -252,6 +301,7 @@ class Problem:
         # JᵀJ of the constant factors, diag, sub.lead and sub.diagonal: (index (E',),
         # values (B, N', E + 1)), see _compact
         self._constant_jtj: list[tuple[Tensor, Tensor]] | None = None
+        self.keep_constant = keep_constant
 
     # ---- evaluation -------------------------------------------------------------------------
 
@@ -328,6 +378,8 @@ class Problem:
                 _, rho = self._blocks(f, r, f.weight[part.rows])
                 walks = part.walks.stop - part.walks.start
                 total[part.walks] += 0.5 * rho.reshape(walks, -1).sum(-1)
+        if self.prior is not None:
+            total += 0.5 * self.prior.residual(state)[0].square().sum(-1)
         return total
 
     def _jacobian(
@@ -498,7 +550,8 @@ class Problem:
                 _, jac = self._jacobian(i, f, state, part)
                 jw = jac.to(SYSTEM_DTYPE) * f.weight[part.rows][..., None]
                 self._assemble(i, part, jw, None, diag, sub, None)
-        self._constant_jtj = [_compact(x) for x in blocks]
+        if self.keep_constant:
+            self._constant_jtj = [_compact(x) for x in blocks]
 
     def linearize(self, state: SmootherState, reuse: Linearization | None = None) -> Linearization:
         """Cost, Gauss-Newton blocks and gradient at ``state``, in float64 (module docstring).
@@ -542,6 +595,11 @@ class Problem:
                 self.timings["residuals_jacobians"] += t1 - t0
                 self.timings["assembly"] += time.perf_counter() - t1
         diag[~self.mask] = torch.eye(n, dtype=dtype, device=device)  # padded nodes: H = I
+        if self.prior is not None:
+            r, jac = self.prior.residual(state)
+            cost += 0.5 * r.square().sum(-1)
+            diag[:, 0] += jac.mT @ jac
+            grad[:, 0] += (jac.mT @ r[..., None])[..., 0]
         return Linearization(cost, diag, sub, grad)
 
 
@@ -590,6 +648,7 @@ def build_problem(
     gravity: Tensor,
     q_ref: Tensor,
     config: SmootherConfig,
+    node_prior: NodePrior | None = None,
 ) -> Problem:
     """Every factor of the model for a batch of walks.
 
@@ -600,6 +659,8 @@ def build_problem(
         gravity: ``(B,)`` m/s², g of each walk (g_L = (0, 0, -g)).
         q_ref: ``(B, 4)`` roll/pitch reference of the first orientation, zero yaw.
         config: the smoother settings.
+        node_prior: a Gaussian prior on the first node of one walk (:class:`NodePrior`, a fixed-lag
+            window) in place of the first node's priors of the config (the gauge).
     """
     cfg_s, cfg_d, cfg_z, cfg_p = config.sensors, config.dynamics, config.stance, config.prior
     mask = batch.mask
@@ -808,6 +869,8 @@ def build_problem(
             linear=True,
         )
 
+    if node_prior is not None:
+        return Problem(factors, mask, k, config.robust, config.solver.chunk_nodes, node_prior)
     factors += [
         prior("prior_position", F.prior_position, cfg_p.sigma_position, "p_l"),
         Factor(

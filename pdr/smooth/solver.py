@@ -223,6 +223,7 @@ def levenberg_marquardt(
     state: SmootherState,
     options: SolverOptions,
     callback: Callable[[IterationInfo], None] | None = None,
+    keep_bounded_factor: bool = False,
 ) -> SolverResult:
     """Minimize the problem's cost from ``state`` (the rules: module docstring).
 
@@ -231,6 +232,10 @@ def levenberg_marquardt(
         state: the start.
         options: tolerances, damping and linear solver.
         callback: called after every iteration.
+        keep_bounded_factor: keep the last factor (under the damping condition of the module
+            docstring) also where ``max_iterations`` ended a walk: for a solve that is one of a
+            sequence from warm starts (the fixed-lag smoother's updates), whose marginals may
+            come from the iterate before its last step.
     """
     start = time.perf_counter()
     solve_s = 0.0
@@ -280,7 +285,7 @@ def levenberg_marquardt(
         walks.stop(ftol_hit, Status.CONVERGED, "ftol")
         walks.stop(xtol_hit, Status.CONVERGED, "xtol")
         finished = not walks.any_running() or it + 1 == options.max_iterations
-        if finished and _reusable(walks.status, lam, options):
+        if finished and _reusable(walks.status, lam, options, keep_bounded_factor):
             last_factor = factor
         del factor
         if last_factor is None and bool(accept.any()):
@@ -351,7 +356,11 @@ def _gradient_cosine(lin: Linearization, options: SolverOptions) -> Tensor:
     return cos / torch.sqrt(2.0 * lin.cost).clamp(min=torch.finfo(lin.cost.dtype).tiny)
 
 
-def _reusable(status: list[Status], lam: Tensor, options: SolverOptions) -> bool:
-    """Whether the last factor may stand in for the final system's (module docstring)."""
-    converged = all(s == Status.CONVERGED for s in status)
+def _reusable(status: list[Status], lam: Tensor, options: SolverOptions, bounded: bool) -> bool:
+    """Whether the last factor may stand in for the final system's (module docstring).
+
+    ``bounded``: also where the iteration bound ended a walk.
+    """
+    ended = (Status.CONVERGED, Status.MAX_ITERATIONS) if bounded else (Status.CONVERGED,)
+    converged = all(s in ended for s in status)
     return converged and options.damping == "marquardt" and bool((lam <= REUSE_DAMPING).all())

@@ -109,7 +109,7 @@ def _phase_means(x: Tensor, phase: Tensor, n_phases: int) -> tuple[Tensor, Tenso
     return sums[:, :n_phases] / counts.clamp(min=1)[..., None], counts
 
 
-def _drift(t: Tensor, v: Tensor, stance: Tensor) -> Tensor:
+def stance_drift(t: Tensor, v: Tensor, stance: Tensor) -> Tensor:
     """``(B, N, 3)`` linear interpolation in time of ``v`` between the stance samples.
 
     Held at the first (last) stance sample's value before (after) it; 0 without stance.
@@ -189,7 +189,7 @@ def strapdown_start(
     a_l = quat_rotate(q, f_m) + g_l
     step = dt[..., None] * a_l[:, :-1]
     v_raw = torch.cat((torch.zeros_like(step[:, :1]), step.cumsum(1)), 1)
-    drift = _drift(t, v_raw, stance)
+    drift = stance_drift(t, v_raw, stance)
     v_l = v_raw - drift
     slope = torch.where(
         pair[..., None], (drift[:, 1:] - drift[:, :-1]) / dt.where(pair, 1.0)[..., None], 0.0
