@@ -55,8 +55,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "array.json (a walk directory has its own)",
     )  # fmt: skip
     src.add_argument(
-        "--chunk", type=int, default=1, metavar="N",
-        help="most samples taken in at a time (default 1: each as it comes)",
+        "--chunk", type=int, default=50, metavar="N",
+        help="most samples taken in at a time: those that have come, up to N (default 50; "
+        "a push costs about the same for 1 sample or 50)",
     )  # fmt: skip
     st = parser.add_argument_group("stance").add_mutually_exclusive_group()
     st.add_argument(

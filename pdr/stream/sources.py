@@ -429,6 +429,14 @@ class CsvFileSource(_LineSource):
         self._file.close()
 
 
+def _stdin_reader() -> BinaryIO:
+    """A reader of its own on a duplicate of fd 0, or ``sys.stdin.buffer`` if it has no fd."""
+    try:
+        return os.fdopen(os.dup(sys.stdin.fileno()), "rb")
+    except (AttributeError, OSError, ValueError):  # io.UnsupportedOperation is both
+        return sys.stdin.buffer
+
+
 class StdinSource(_LineSource):
     """Lines from standard input (or another binary stream), read by a background thread.
 
@@ -439,7 +447,10 @@ class StdinSource(_LineSource):
     def __init__(self, array: ArrayGeometry, stream: BinaryIO | None = None):
         super().__init__(array, "stdin")
         self.inputs = []
-        self._stream = stream if stream is not None else sys.stdin.buffer
+        # Its own reader of a duplicate of fd 0, not sys.stdin: a stream ended by a signal while
+        # stdin stays open leaves the thread blocked in a read, holding its reader's lock, and
+        # the interpreter's shutdown would then abort on sys.stdin's (exit status -6).
+        self._stream = stream if stream is not None else _stdin_reader()
         self._queue: queue.Queue[tuple[bytes, float] | None] = queue.Queue()
         self._eof = False
         self._thread = threading.Thread(target=self._reader, name="pdr-stdin", daemon=True)

@@ -63,7 +63,8 @@ def test_ekf_stream_of_a_walk_writes_what_pdr_smooth_ekf_writes(sim_walk, smooth
     walk, path = sim_walk
     out = tmp_path / "out"
     chosen = ["--stance", "labels"] if stance == "labels" else ["--detector", *stance.split()]
-    assert stream(path, "--method", "ekf", *chosen, "--out", out) == 0
+    # --chunk 1: each sample pushed alone, so the data-time latencies below are exact
+    assert stream(path, "--method", "ekf", *chosen, "--chunk", 1, "--out", out) == 0
     assert (out / "trajectory.csv").read_bytes() == smoothed(stance)
     assert (out / "head.csv").read_bytes() == smoothed(stance)  # a filter: head == final
     assert_outputs_complete(out)
@@ -352,7 +353,9 @@ def test_a_signal_ends_the_stream_with_every_estimate_written(sim_walk, sim_line
     proc.stdin.flush()
     _wait_for_rows(out / "head.csv.partial", 400, proc)
     proc.send_signal(getattr(signal, sig))
-    _, err = proc.communicate(timeout=120)
+    proc.wait(timeout=120)  # stdin still open: closing it first would race the signal (EOF)
+    err = proc.stderr.read()
+    proc.stdin.close()
     assert proc.returncode == 0, err.decode()
     assert_outputs_complete(out)
     r = report(out)
