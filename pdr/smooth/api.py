@@ -443,7 +443,12 @@ def unobserved_gaps(t: np.ndarray, stance: np.ndarray) -> list[list[float]]:
     return [[float(t[i]), float(t[i + 1])] for i in k]
 
 
-def _warn_gaps(name: str, gaps: list[list[float]]) -> None:
+def warn_gaps(name: str, gaps: list[list[float]], listed_in: str = 'report.json "unobserved_gaps"'
+              ) -> None:  # fmt: skip
+    """One warning (:class:`WalkFormatWarning`) naming the walk's unobserved gaps, if any.
+
+    ``listed_in``: where the output lists them, for the message.
+    """
     if not gaps:
         return
     longest = max(b - a for a, b in gaps)
@@ -451,8 +456,8 @@ def _warn_gaps(name: str, gaps: list[list[float]]) -> None:
     warnings.warn(
         f"{name}: {len(gaps)} gap(s) in the samples longer than {UNOBSERVED_GAP_S:g} s where the "
         f"foot may move (t = {listed}; the longest {longest:.3g} s): the motion in them is not "
-        "observed, so the positions after a gap can be off by the distance walked in it "
-        '(report.json "unobserved_gaps")',
+        f"observed, so the positions after a gap can be off by the distance walked in it "
+        f"({listed_in})",
         WalkFormatWarning,
         stacklevel=3,
     )
@@ -521,7 +526,7 @@ def smooth(
     gravity = torch.tensor([w.gravity(cfg.gravity) for w in walks], dtype=dtype, device=device)
     gaps = [unobserved_gaps(w.t, stance_mask(s)) for w, s in zip(walks, weights, strict=True)]
     for w, g in zip(walks, gaps, strict=True):
-        _warn_gaps(w.name, g)
+        warn_gaps(w.name, g)
     out = smooth_batch(batch, batch.stance, cfg, gravity=gravity, callback=callback)
     return [dataclasses.replace(_walk_result(out, i, w, weights[i]), unobserved_gaps=gaps[i])
             for i, w in enumerate(walks)]  # fmt: skip

@@ -37,7 +37,13 @@ from pdr.detect.registry import stance_mask
 from pdr.ekf.filter import combine_sensors
 from pdr.errors import PdrError
 from pdr.geometry.quaternion import quat_mul, quat_normalize, quat_rotate, so3_exp
-from pdr.smooth.api import initial_state, torch_threads, trajectory_rows
+from pdr.smooth.api import (
+    initial_state,
+    torch_threads,
+    trajectory_rows,
+    unobserved_gaps,
+    warn_gaps,
+)
 from pdr.smooth.blocktri import sequential_cholesky
 from pdr.smooth.config import SmootherConfig
 from pdr.smooth.problem import NodePrior, Problem, build_problem
@@ -109,8 +115,9 @@ class FixedLagSmoother:
         self.q_ref: Tensor | None = None  # roll/pitch reference of the walk's first node
         counts = ("iterations", "max_iterations_updates", "failed_updates", "final_samples",
                   "deferred_marginalizations")
-        self._summary = OnlineSummary(details=dict.fromkeys(counts, 0))
+        self._summary = OnlineSummary(details={**dict.fromkeys(counts, 0), "unobserved_gaps": []})
         self._last_t = -np.inf
+        self._measured = np.zeros(k, dtype=bool)  # sensors with a reading so far
 
     # ---- the estimator interface --------------------------------------------------------------
 
@@ -134,6 +141,12 @@ class FixedLagSmoother:
         if not self.cfg.stance.learned_soft:
             weight = stance_mask(weight).astype(np.float64)
         self._stance = np.concatenate((self._stance, weight))
+        self._measured |= (np.isfinite(gyr).all(-1) | np.isfinite(acc).all(-1)).any(0)
+        if len(self._t) > len(t):  # the gap from the previous chunk too
+            t, weight = self._t[-len(t) - 1 :], self._stance[-len(t) - 1 :]
+        gaps = unobserved_gaps(t, weight > 0.5)
+        self._summary.details["unobserved_gaps"] += gaps
+        warn_gaps("stream", gaps, 'report.json "estimator", "unobserved_gaps"')
         out = OnlineUpdate()
         with torch_threads(self.cfg.solver.num_threads):
             while (count := self._due()) is not None:
@@ -289,7 +302,9 @@ class FixedLagSmoother:
     def _rows(self, std, rows: slice) -> Trajectory | None:
         if rows.stop <= rows.start:
             return None
-        return trajectory_rows(self.state, std, 0, rows, self._t[rows], self._stance[rows])
+        silent = np.flatnonzero(~self._measured).tolist()  # no reading yet: biases are NaN
+        return trajectory_rows(self.state, std, 0, rows, self._t[rows], self._stance[rows],
+                               silent)  # fmt: skip
 
 
 class MarginalizationError(PdrError):

@@ -262,3 +262,17 @@ def test_a_long_missed_stance_does_not_turn_the_next_zero_velocity_into_outliers
     assert fl.summary().status == "converged"
     assert np.linalg.norm(final.v_l, axis=-1).max() < 30.0  # m/s (10.4 in the 4.8 s gap)
     assert evaluate(walk, final)["ate_rmse_2d_m"] < 6.0  # m, at the footprints
+
+
+def test_a_silent_sensor_has_no_biases_and_a_gap_is_named(walk):
+    from pdr.data.validate import WalkFormatWarning
+
+    gyr, acc = walk.gyr.copy(), walk.acc.copy()
+    gyr[:, 2], acc[:, 2] = np.nan, np.nan  # sensor 2 never measures
+    keep = (walk.t < 3.0) | (walk.t > 3.3)  # 0.3 s without samples, in a swing or not
+    silent = dataclasses.replace(walk, gyr=gyr, acc=acc).select(keep)
+    with pytest.warns(WalkFormatWarning, match="gap"):
+        _, final, fl = _stream(silent, _config(lag=1.0))
+    assert np.isnan(final.b_g[:, 2]).all() and np.isnan(final.std["std_ba2_x"]).all()
+    assert np.isfinite(final.b_g[:, [0, 1, 3]]).all()
+    assert fl.summary().details["unobserved_gaps"]
