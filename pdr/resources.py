@@ -1,8 +1,10 @@
 """Where the shipped configs (array presets, smoother/detector YAML) and models live.
 
-pdr is installed from its source tree (``pip install -e .``, see README); the shipped files stay
-in ``configs/`` and ``models/`` beside the ``pdr/`` package, and are found from ``pdr.__file__``,
-so every command works from any working directory. ``PDR_HOME`` overrides the root. The public
+In a source tree (an editable install, ``pip install -e .``, see README) the shipped files are
+``configs/`` and ``models/`` beside the ``pdr/`` package, found from ``pdr.__file__``; an install
+that is not editable (``pip install .``, a wheel) has copies under ``<prefix>/share/pdr``
+(``[tool.setuptools.data-files]`` of ``pyproject.toml``). Every command works from any working
+directory. ``PDR_HOME`` overrides the root. The public
 datasets (:func:`shared_data_root`) are read from ``$PDR_SHARED_DATA``, else ``shared/data``
 beside the repository.
 """
@@ -10,20 +12,25 @@ beside the repository.
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 
 def project_root() -> Path:
-    """Return the folder that holds ``configs/`` and ``models/``."""
+    """Return the folder that holds ``configs/`` and ``models/`` (module docstring)."""
     env = os.environ.get("PDR_HOME")
-    root = Path(env) if env else Path(__file__).resolve().parents[1]
-    if not (root / "configs").is_dir():
-        raise FileNotFoundError(
-            f"pdr's shipped configs were not found under {root}: install pdr from its source "
-            "tree with `pip install -e .` (README), or set PDR_HOME to the folder holding "
-            "configs/ and models/"
-        )
-    return root
+    if env:
+        candidates = [Path(env)]
+    else:
+        candidates = [Path(__file__).resolve().parents[1], Path(sys.prefix) / "share" / "pdr"]
+    for root in candidates:
+        if (root / "configs").is_dir():
+            return root
+    raise FileNotFoundError(
+        f"pdr's shipped configs were not found under {' or '.join(map(str, candidates))}: "
+        "install pdr with pip (README), or set PDR_HOME to the folder holding configs/ and "
+        "models/"
+    )
 
 
 def config_path(*parts: str) -> Path:

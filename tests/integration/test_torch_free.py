@@ -3,8 +3,9 @@
 The default-suite test runs the commands in a child interpreter where the extras' packages
 (torch, pyarrow, matplotlib, …) cannot be imported: a meta-path finder refuses them, as if they
 were not installed. The walk is simulated here, in the parent (the simulator needs torch). The
-slow test does it for real: a fresh virtual environment, ``pip install -e`` of a copy of the
-source tree without extras (the core dependencies from the package registry), the same commands
+slow test does it for real: a fresh virtual environment, ``pip install`` (not editable) of a copy
+of the source tree without extras (the core dependencies from the package registry), the copy
+then removed, the same commands
 (``python -m pytest -m slow tests/integration/test_torch_free.py``; under a minute with pip's
 cache).
 """
@@ -205,8 +206,9 @@ def test_a_fresh_venv_without_extras_runs_the_core_commands(case, tmp_path):
     probe = _pip(venv, "index", "versions", "onnxruntime", timeout=120)
     if probe.returncode != 0:
         pytest.skip(f"the package registry is unreachable: {probe.stderr.strip()[-300:]}")
-    install = _pip(venv, "install", "-e", str(src))
+    install = _pip(venv, "install", str(src))  # not editable: the models come with the wheel
     assert install.returncode == 0, install.stdout[-3000:] + install.stderr[-3000:]
+    shutil.rmtree(src)  # the models and configs must come with the installed package
     freeze = _pip(venv, "list", "--format", "json").stdout
     installed = {p["name"].lower() for p in json.loads(freeze)}
     assert {"numpy", "pandas", "scipy", "pyyaml", "onnxruntime"} <= installed
