@@ -33,10 +33,10 @@ import numpy as np
 import torch
 
 from pdr.bench import rss_mib
-from pdr.data.trajectory import Trajectory
+from pdr.data.trajectory import Trajectory, concatenate
 from pdr.data.walk import Walk
 from pdr.smooth.config import SmootherConfig
-from pdr.smooth.fixed_lag import FixedLagSmoother, _concat
+from pdr.smooth.fixed_lag import FixedLagSmoother
 
 LAGS = (0.0, 0.5, 1.0, 2.0, 5.0)
 CHUNK_S = 0.1
@@ -88,15 +88,8 @@ def play(walk: Walk, stance: np.ndarray, cfg: SmootherConfig, chunk_s: float = C
             finals.append(out.final)
         if last:
             break
-    return Played(_join(heads), _join(finals), total, np.concatenate(latency),
+    return Played(concatenate(heads), concatenate(finals), total, np.concatenate(latency),
                   np.asarray(updates), fl.summary().status)  # fmt: skip
-
-
-def _join(rows: list[Trajectory]) -> Trajectory:
-    out = rows[0]
-    for r in rows[1:]:
-        out = _concat(out, r)
-    return out
 
 
 def _with_lag(cfg: SmootherConfig, lag: float) -> SmootherConfig:

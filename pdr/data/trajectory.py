@@ -35,3 +35,22 @@ class Trajectory:
     b_a: np.ndarray | None = None
     stance: np.ndarray | None = None
     std: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def concatenate(parts: list[Trajectory]) -> Trajectory:
+    """Consecutive pieces of one walk's trajectory as one, rows in order.
+
+    The ``std`` columns that every piece has; ``b_g``, ``b_a``, ``stance`` where the first piece
+    has them.
+    """
+
+    def cat(name: str) -> np.ndarray | None:
+        first = getattr(parts[0], name)
+        return None if first is None else np.concatenate([getattr(p, name) for p in parts])
+
+    keys = [k for k in parts[0].std if all(k in p.std for p in parts)]
+    return Trajectory(
+        t=cat("t"), p_l=cat("p_l"), q_lb=cat("q_lb"), v_l=cat("v_l"), b_g=cat("b_g"),
+        b_a=cat("b_a"), stance=cat("stance"),
+        std={k: np.concatenate([p.std[k] for p in parts]) for k in keys},
+    )  # fmt: skip

@@ -20,7 +20,7 @@ import contextlib
 import dataclasses
 import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -367,7 +367,7 @@ def trajectory_rows(
     rows: slice,
     t: np.ndarray,
     stance: np.ndarray,
-    dropped: list[int] = (),
+    dropped: Sequence[int] = (),
 ) -> Trajectory:
     """Nodes ``rows`` of walk ``i`` as a trajectory with its ``std_*`` columns.
 

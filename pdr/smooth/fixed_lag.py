@@ -31,8 +31,9 @@ import dataclasses
 import numpy as np
 import torch
 
-from pdr.data.trajectory import Trajectory
+from pdr.data.trajectory import Trajectory, concatenate
 from pdr.data.walk import ArrayGeometry, Walk, to_batch
+from pdr.detect.postprocess import runs
 from pdr.detect.registry import stance_mask
 from pdr.ekf.filter import combine_sensors
 from pdr.errors import PdrError
@@ -70,7 +71,8 @@ def _cat(a: SmootherState, b: SmootherState) -> SmootherState:
 
 def _onsets(stance: np.ndarray) -> np.ndarray:
     """Indices k ≥ 1 where a stance run starts (stance[k] and not stance[k - 1])."""
-    return np.flatnonzero(stance[1:] & ~stance[:-1]) + 1
+    starts = runs(stance)[0]
+    return starts[starts > 0]
 
 
 class FixedLagSmoother:
@@ -179,7 +181,7 @@ class FixedLagSmoother:
             return None
         mask = self._stance > 0.5
         if self.state is None:  # start at the end of the first stance run of START_STANCE_S
-            for a, b in _runs(mask):
+            for a, b in zip(*runs(mask), strict=True):
                 if self._t[b - 1] - self._t[a] >= START_STANCE_S - 1e-9:
                     return b - first if b < n else None
             return None
@@ -349,28 +351,11 @@ def marginal_prior(problem: Problem, state: SmootherState) -> NodePrior:
     return NodePrior(mean=_nodes(state, slice(last, last + 1)), r=r, e=r @ x)
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """``[start, stop)`` of every run of True."""
-    edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
-    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
-
-
 def _merge(out: OnlineUpdate, more: OnlineUpdate) -> None:
     """Append ``more``'s rows to ``out``'s."""
     for name in ("head", "final"):
         a, b = getattr(out, name), getattr(more, name)
-        setattr(out, name, b if a is None else a if b is None else _concat(a, b))
-
-
-def _concat(a: Trajectory, b: Trajectory) -> Trajectory:
-    def cat(x, y):
-        return None if x is None else np.concatenate((x, y))
-
-    return Trajectory(
-        t=cat(a.t, b.t), p_l=cat(a.p_l, b.p_l), q_lb=cat(a.q_lb, b.q_lb), v_l=cat(a.v_l, b.v_l),
-        b_g=cat(a.b_g, b.b_g), b_a=cat(a.b_a, b.b_a), stance=cat(a.stance, b.stance),
-        std={k: np.concatenate((a.std[k], b.std[k])) for k in a.std if k in b.std},
-    )  # fmt: skip
+        setattr(out, name, b if a is None else a if b is None else concatenate([a, b]))
 
 
 def _without_node_rows(problem: Problem, node: int) -> Problem:

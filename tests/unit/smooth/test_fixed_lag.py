@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from pdr.data.trajectory import concatenate
 from pdr.data.walk import to_batch
 from pdr.errors import PdrError
 from pdr.sim import simulate_preset
@@ -17,7 +18,6 @@ from pdr.smooth.api import align_gauge, initial_state, smooth_batch
 from pdr.smooth.config import OnlineOptions, SmootherConfig
 from pdr.smooth.fixed_lag import (
     FixedLagSmoother,
-    _concat,
     _nodes,
     marginal_prior,
     window_problem,
@@ -45,8 +45,7 @@ def _stream(walk, cfg, chunk=25, stop=None):
         u = fl.finish()
         heads += [u.head] if u.head is not None else []
         finals += [u.final] if u.final is not None else []
-    cat = lambda rows: rows[0] if len(rows) == 1 else _concat(rows[0], cat(rows[1:]))  # noqa: E731
-    return (cat(heads) if heads else None), (cat(finals) if finals else None), fl
+    return (concatenate(heads) if heads else None), (concatenate(finals) if finals else None), fl
 
 
 @pytest.fixture(scope="module")
