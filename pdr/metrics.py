@@ -211,9 +211,12 @@ def orientation_error(q_est: np.ndarray, q_ref: np.ndarray, r_align: np.ndarray)
         r_align: ``(3, 3)`` rotation of the spatial alignment, applied to the estimate.
 
     Returns:
-        ``(N, 3)`` rad, NaN where either is absent.
+        ``(N, 3)`` rad, NaN where either is absent (or a zero quaternion).
     """
     ok = np.isfinite(q_est).all(1) & np.isfinite(q_ref).all(1)
+    ok &= (np.linalg.norm(np.nan_to_num(q_est), axis=1) > 0) & (
+        np.linalg.norm(np.nan_to_num(q_ref), axis=1) > 0
+    )  # a zero quaternion is no orientation (scipy refuses it)
     out = np.full((q_est.shape[0], 3), np.nan)
     if ok.any():
         m = _quat_to_matrix(q_est[ok])

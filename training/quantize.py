@@ -44,8 +44,9 @@ from pathlib import Path
 import numpy as np
 
 from pdr.config import load_config
-from pdr.data.atomic import atomic_path, write_text_atomic
+from pdr.data.atomic import atomic_path, refuse_overwriting, write_text_atomic
 from pdr.detect.onnx_detector import OnnxStanceDetector, sha256_file
+from pdr.detect.registry import learned_proba
 from pdr.detect.scores import PYSHOE_TRAIN, PYSHOE_VALIDATION, calibration
 from pdr.errors import ConfigError, PdrError
 from pdr.smooth.config import SmootherConfig
@@ -148,7 +149,7 @@ def _quantize_static(src: Path, out: Path, calibration_features: list[np.ndarray
 
 def probabilities(det: OnnxStanceDetector, walks: Sequence) -> list[np.ndarray]:
     """Stance probabilities of each walk (at its own rate: the pyshoe walks are at 200 Hz)."""
-    return [det.predict_proba(w.t, w.gyr, w.acc, w.array.r_sb, gravity=_gravity(w)) for w in walks]
+    return [learned_proba(det, w) for w in walks]
 
 
 def parity(
@@ -235,6 +236,8 @@ def main(argv: list[str] | None = None) -> int:
     from pdr.bench.datasets import load_walks  # reads Walks: torch, as the rest of training
 
     try:
+        refuse_overwriting([args.out, args.out.with_suffix(".json")],
+                           [args.model, args.model.with_suffix(".json")])  # fmt: skip
         cfg = None if args.downstream is None else load_config(SmootherConfig, args.downstream)
         ref = OnnxStanceDetector(args.model)
         train = load_walks("pyshoe", PYSHOE_TRAIN)

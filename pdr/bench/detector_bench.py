@@ -44,6 +44,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pdr.bench import rss_mib
+
 RATE = 200.0
 WALK_S = 30.0
 CHUNKS = {"1 sample": 1, "0.1 s": 20}
@@ -171,11 +173,6 @@ def timing(models: Sequence[Path], seconds: float) -> list[dict]:
     return rows
 
 
-def _rss_mib() -> float:
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
-
-
 def state_bytes(obj) -> int:
     """Bytes of the arrays a stream holds (its own state and its parts', not the model's)."""
     total = 0
@@ -193,7 +190,7 @@ def memory_child(model: str, walk_npz: str, minutes: float, path: str = "uniform
 
     with np.load(walk_npz) as z:
         walk = {k: z[k] for k in z.files}
-    rss = [_rss_mib()]  # before the model is loaded
+    rss = [rss_mib("VmRSS")]  # before the model is loaded
     det = OnnxStanceDetector(model, num_threads=1)
     s = det.stream(walk["r_sb"], rate_hz=RATE)
     chunk, per_min = CHUNKS["0.1 s"], int(60 * RATE)
@@ -204,7 +201,7 @@ def memory_child(model: str, walk_npz: str, minutes: float, path: str = "uniform
     for i in range(0, n, chunk):
         out += len(s.push(*tiled(walk, i, min(chunk, n - i), jitter)))
         if (i + chunk) % per_min == 0:
-            rss.append(_rss_mib())
+            rss.append(rss_mib("VmRSS"))
             state.append(state_bytes(s))
     out += len(s.flush())
     if out != n or s.resampled != (path == "resampled"):
@@ -292,6 +289,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     models = args.models or default_models()
     if not models:
         ap.error("no model: pass --models")
+    missing = [str(m) for m in models if not Path(m).is_file()]
+    if missing:
+        ap.error(f"no such model file: {', '.join(missing)}")
+    if not args.seconds > 1.0:
+        ap.error(f"--seconds must be > 1 (the first second warms up), got {args.seconds:g}")
+    if 0.0 < args.memory_minutes < 1.0:
+        ap.error(f"--memory-minutes must be 0 (no memory runs) or >= 1, got "
+                 f"{args.memory_minutes:g}")
     started = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     cpu = next((ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text()
                 .splitlines() if ln.startswith("model name")), "?")  # fmt: skip

@@ -211,7 +211,11 @@ def _stance_factory(args, source, settings: _Settings, soft: bool):
     gravity = source.gravity
     if args.stance == "labels":
         return lambda rate: stance.LabelStance(source.name)
+    # Checked here, before the stream starts (and --force removes earlier outputs); the
+    # providers need the input's rate, known only after its first second for a file or stdin.
     if args.detector in CLASSICAL:
+        if args.threshold is not None:
+            stance.check_classical_threshold(args.threshold)
         return lambda rate: stance.ClassicalStance(args.detector, source.array, rate, gravity,
                                                    args.threshold)  # fmt: skip
     if not (args.detector == "learned" or args.detector.endswith(".onnx")):
@@ -220,6 +224,8 @@ def _stance_factory(args, source, settings: _Settings, soft: bool):
     if args.detector.endswith(".onnx") and not Path(args.detector).is_file():
         raise PdrError(f"ONNX stance model not found: {args.detector}")
     threshold = args.threshold if args.threshold is not None else settings.learned_threshold
+    if threshold is not None:
+        stance.check_learned_threshold(threshold)
     return lambda rate: stance.LearnedStance(args.detector, source.array, rate, gravity,
                                              threshold, soft)  # fmt: skip
 

@@ -8,6 +8,7 @@ whole or new and whole.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from pathlib import Path
 from typing import Literal
@@ -245,6 +246,8 @@ def _parquet(call, *args, **kwargs):
     try:
         return call(*args, **kwargs)
     except ImportError:  # pandas: "Unable to find a usable engine" (pyarrow, fastparquet)
+        if importlib.util.find_spec("pyarrow") is not None:
+            raise  # installed but refused by pandas: the extra would not help
         raise MissingExtraError("pyarrow", "a walk in parquet") from None
 
 

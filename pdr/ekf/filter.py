@@ -833,8 +833,8 @@ class EkfStream:
             self._before += int(start[0])
             chunk = tuple(a[start[0] :] for a in chunk)
         self._held.append(chunk)
-        moving = np.flatnonzero(~stance_mask(np.concatenate([c[5] for c in self._held])))
-        return self._start() if len(moving) else OnlineUpdate()
+        # the chunks held before held no moving sample (else the filter would have started)
+        return self._start() if (~stance_mask(chunk[5])).any() else OnlineUpdate()
 
     def finish(self) -> OnlineUpdate:
         """End of input: a start-up still waiting for its stance phase to end runs now.

@@ -51,6 +51,20 @@ class LabelStance:
         return np.zeros(0)
 
 
+def check_learned_threshold(threshold: float) -> float:
+    """A learned detector's threshold on the probability, in (0, 1); else :class:`PdrError`."""
+    if not 0.0 < threshold < 1.0:
+        raise PdrError(f"a learned detector's threshold must be in (0, 1), got {threshold}")
+    return float(threshold)
+
+
+def check_classical_threshold(threshold: float) -> float:
+    """A classical detector's threshold γ, positive and finite; else :class:`PdrError`."""
+    if not (np.isfinite(threshold) and threshold > 0):
+        raise PdrError(f"threshold must be a positive number, got {threshold}")
+    return float(threshold)
+
+
 class LearnedStance:
     """The learned detector, streamed.
 
@@ -82,9 +96,8 @@ class LearnedStance:
         else:
             path = detector
         self.model = OnnxStanceDetector(path)
-        self.threshold = float(self.model.threshold if threshold is None else threshold)
-        if not 0.0 < self.threshold < 1.0:
-            raise PdrError(f"a learned detector's threshold must be in (0, 1), got {threshold}")
+        self.threshold = check_learned_threshold(self.model.threshold if threshold is None
+                                                 else threshold)  # fmt: skip
         self.soft = soft
         self._stream = self.model.stream(array.r_sb, gravity=gravity, rate_hz=rate_hz)
         how = "probabilities (soft)" if soft else f"threshold {self.threshold:.4g}"
@@ -134,9 +147,7 @@ class ClassicalStance:
 
         cfg = classical_config(detector)
         if threshold is not None:
-            if not (np.isfinite(threshold) and threshold > 0):
-                raise PdrError(f"threshold must be a positive number, got {threshold}")
-            cfg = replace(cfg, threshold=float(threshold))
+            cfg = replace(cfg, threshold=check_classical_threshold(threshold))
         self.cfg, self.detector = cfg, detector
         self.window = cfg.window_samples(rate_hz)
         self._half = self.window // 2

@@ -171,7 +171,9 @@ def test_core_commands_run_without_the_extras_and_the_others_name_theirs(case):
     assert got["imports"]["pdr.geometry"] == (
         f"MissingExtraError: pdr.geometry needs {SMOOTH_HINT}"
     )
-    assert got["imports"]["pdr.smooth"].startswith(("MissingExtraError", "ModuleNotFoundError"))
+    assert got["imports"]["pdr.smooth"] == (
+        f"MissingExtraError: pdr.smooth (the smoother) needs {SMOOTH_HINT}"
+    )
 
 
 @pytest.mark.skipif("stream" not in _subcommand_names(), reason="no pdr stream command yet")

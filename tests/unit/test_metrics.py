@@ -180,3 +180,13 @@ def test_euler_angles_agree_with_pdr_geometry_rotations():
     q_ref[::7] = np.nan
     err = orientation_error(q, q_ref, rz(0.0))
     assert np.isnan(err[::7]).all() and np.abs(np.delete(err, np.s_[::7], 0)).max() < 1e-12
+
+
+def test_a_zero_quaternion_gives_no_orientation_error_instead_of_failing():
+    from pdr.metrics import orientation_error
+
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (3, 1))
+    q_est = q.copy()
+    q_est[1] = 0.0
+    err = orientation_error(q_est, q, np.eye(3))
+    assert np.isnan(err[1]).all() and np.allclose(err[[0, 2]], 0.0)

@@ -232,6 +232,8 @@ def test_outputs_of_an_earlier_run_and_the_inputs_are_never_written_over(sim_wal
         (["WALK", "--detector", "shoe", "--soft"], "--soft needs stance probabilities"),
         (["WALK", "--detector", "nope"], "unknown detector 'nope'"),
         (["nowhere"], "no such walk directory or file"),
+        (["WALK", "--threshold", "2"], "threshold must be in (0, 1)"),
+        (["WALK", "--detector", "shoe", "--threshold", "-1"], "threshold must be a positive"),
     ],
 )
 def test_inconsistent_options_are_refused_before_any_work(sim_walk, tmp_path, capsys, argv, why):
@@ -240,6 +242,15 @@ def test_inconsistent_options_are_refused_before_any_work(sim_walk, tmp_path, ca
     assert stream(*argv, "--method", "ekf", "--out", tmp_path / "out") == 2
     assert why in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_a_refused_option_with_force_keeps_the_earlier_outputs(sim_walk, tmp_path):
+    _, path = sim_walk
+    out = tmp_path / "out"
+    assert stream(path, *EKF, "--out", out) == 0
+    before = (out / "trajectory.csv").read_bytes()
+    assert stream(path, "--method", "ekf", "--threshold", "2", "--force", "--out", out) == 2
+    assert (out / "trajectory.csv").read_bytes() == before
 
 
 def test_print_shows_every_nth_head_estimate(sim_walk, tmp_path, capsys):
