@@ -19,12 +19,17 @@ import signal
 import sys
 import threading
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from pdr.detect.classical import CLASSICAL_DETECTORS
+from pdr.detect.registry import is_learned
 from pdr.errors import PdrError
+
+if TYPE_CHECKING:
+    from pdr.smooth.config import SmootherConfig
 
 HELP = ("estimate a walk online as its readings come (walk played back, growing CSV, stdin): "
         "head.csv, trajectory.csv, report.json")  # fmt: skip
-CLASSICAL = ("shoe", "ared", "amvd", "mbgtd")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -62,7 +67,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     st = parser.add_argument_group("stance").add_mutually_exclusive_group()
     st.add_argument(
         "--detector", metavar="NAME|PATH.onnx", default="learned",
-        help=f"learned (default) | {'|'.join(CLASSICAL)} | PATH.onnx",
+        help=f"learned (default) | {'|'.join(CLASSICAL_DETECTORS)} | PATH.onnx",
     )  # fmt: skip
     st.add_argument("--stance", choices=("labels",), help="labels: the input's stance column")
     parser.add_argument(
@@ -96,26 +101,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
-@dataclasses.dataclass(frozen=True)
-class _Settings:
-    """What the stream takes from the smoother config (its defaults where none is loaded)."""
+def _config(args: argparse.Namespace) -> SmootherConfig | None:
+    """The smoother config (``--config``, else the shipped default), loaded before any work.
 
-    gravity: float = 9.81
-    learned_threshold: float | None = None
-    learned_soft: bool = False
-    config: object | None = None  # the SmootherConfig, where it could be loaded
-
-
-def _settings(args: argparse.Namespace) -> _Settings:
-    """The smoother config's settings, loaded before any work.
-
-    The EKF without ``--config`` takes the config's defaults without loading it: importing
-    :mod:`pdr.smooth` imports torch, which the EKF does not need.
+    None for the EKF without ``--config`` (importing :mod:`pdr.smooth` imports torch, which the
+    EKF does not need), where the config's defaults set nothing: the threshold is the card's, the
+    stance a mask, gravity the EKF's default (m/s²).
     """
     from pdr.extras import install_hint, missing_extra
 
     if args.method == "ekf" and not args.config:
-        return _Settings()
+        return None
     try:
         from pdr.smooth.config import SmootherConfig
     except ModuleNotFoundError as e:
@@ -130,25 +126,7 @@ def _settings(args: argparse.Namespace) -> _Settings:
     from pdr.config import load_config
     from pdr.resources import config_path
 
-    cfg = load_config(SmootherConfig, args.config or config_path("smoother", "default.yaml"))
-    return _Settings(cfg.gravity, cfg.stance.learned_threshold, cfg.stance.learned_soft, cfg)
-
-
-def _smoother_class():
-    from pdr.extras import install_hint, missing_extra
-
-    try:
-        from pdr.smooth.fixed_lag import FixedLagSmoother
-    except ModuleNotFoundError as e:
-        top = missing_extra(e)
-        if top is not None:
-            raise PdrError(f"pdr stream --method smoother needs {install_hint(top)}; or stream "
-                           "with the EKF: --method ekf") from None  # fmt: skip
-        if e.name == "pdr.smooth.fixed_lag":
-            raise PdrError("this pdr has no fixed-lag smoother (pdr.smooth.fixed_lag): stream "
-                           "with the EKF: --method ekf") from None  # fmt: skip
-        raise
-    return FixedLagSmoother
+    return load_config(SmootherConfig, args.config or config_path("smoother", "default.yaml"))
 
 
 def _check_args(args: argparse.Namespace) -> str:
@@ -180,7 +158,7 @@ def _check_args(args: argparse.Namespace) -> str:
         raise PdrError(f"{'stdin' if kind == 'stdin' else args.input}: give the sensors' "
                        "geometry with --array NAME|FILE (mimu22bt, mimu4444, single, or an "
                        "array.json)")  # fmt: skip
-    if args.soft and (args.stance == "labels" or args.detector in CLASSICAL):
+    if args.soft and (args.stance == "labels" or args.detector in CLASSICAL_DETECTORS):
         raise PdrError("--soft needs stance probabilities: a learned detector (labels and "
                        "classical detectors give a 0/1 mask)")  # fmt: skip
     return kind
@@ -204,7 +182,7 @@ def _check_outputs(args: argparse.Namespace, inputs: list[Path]) -> list[Path]:
     return there
 
 
-def _stance_factory(args, source, settings: _Settings, soft: bool):
+def _stance_factory(args, source, cfg: SmootherConfig | None, soft: bool):
     """The stance provider, built once the input's rate is known (Hz)."""
     from pdr.stream import stance
 
@@ -213,17 +191,19 @@ def _stance_factory(args, source, settings: _Settings, soft: bool):
         return lambda rate: stance.LabelStance(source.name)
     # Checked here, before the stream starts (and --force removes earlier outputs); the
     # providers need the input's rate, known only after its first second for a file or stdin.
-    if args.detector in CLASSICAL:
+    if args.detector in CLASSICAL_DETECTORS:
         if args.threshold is not None:
             stance.check_classical_threshold(args.threshold)
         return lambda rate: stance.ClassicalStance(args.detector, source.array, rate, gravity,
                                                    args.threshold)  # fmt: skip
-    if not (args.detector == "learned" or args.detector.endswith(".onnx")):
+    if not is_learned(args.detector):
         raise PdrError(f"unknown detector {args.detector!r}; use learned, "
-                       f"{', '.join(CLASSICAL)} or a path to an .onnx model")  # fmt: skip
+                       f"{', '.join(CLASSICAL_DETECTORS)} or a path to an .onnx model")  # fmt: skip
     if args.detector.endswith(".onnx") and not Path(args.detector).is_file():
         raise PdrError(f"ONNX stance model not found: {args.detector}")
-    threshold = args.threshold if args.threshold is not None else settings.learned_threshold
+    threshold = args.threshold
+    if threshold is None and cfg is not None:
+        threshold = cfg.stance.learned_threshold
     if threshold is not None:
         stance.check_learned_threshold(threshold)
     return lambda rate: stance.LearnedStance(args.detector, source.array, rate, gravity,
@@ -287,10 +267,9 @@ def run(args: argparse.Namespace) -> int:
     from pdr.stream.sources import CsvFileSource, StdinSource, WalkSource
 
     kind = _check_args(args)
-    settings = _settings(args)
-    smoother = _smoother_class() if args.method == "smoother" else None
-    soft = args.soft or (settings.learned_soft and args.stance is None
-                         and args.detector not in CLASSICAL)  # fmt: skip
+    cfg = _config(args)
+    soft = args.soft or (cfg is not None and cfg.stance.learned_soft and args.stance is None
+                         and args.detector not in CLASSICAL_DETECTORS)  # fmt: skip
     array = load_array(args.array) if args.array else None
     inputs = [Path(p) for p in (args.config, args.array) if p and Path(p).is_file()]
     if args.detector.endswith(".onnx"):
@@ -312,7 +291,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         source = StdinSource(array)
     try:
-        driver = _driver(args, kind, source, settings, smoother, soft, stop)
+        driver = _driver(args, kind, source, cfg, soft, stop)
         for f in earlier:  # --force, once the input and the estimator are ready
             f.unlink()
         remove_leftovers(args.out)
@@ -327,26 +306,29 @@ def run(args: argparse.Namespace) -> int:
     return _summary(report, driver.exit_status, Path(args.out))
 
 
-def _driver(args, kind, source, settings, smoother, soft, stop):
+def _driver(args, kind, source, cfg, soft, stop):
     """The stance provider, the estimator and the outputs of the stream, in a driver."""
     from pdr.config import to_dict
     from pdr.stream.driver import StreamDriver
     from pdr.stream.writer import StreamOutputs
 
-    gravity = source.gravity if source.gravity is not None else settings.gravity
-    make_stance = _stance_factory(args, source, settings, soft)
-    if smoother is not None:
-        cfg = settings.config
+    gravity = source.gravity if source.gravity is not None or cfg is None else cfg.gravity
+    make_stance = _stance_factory(args, source, cfg, soft)
+    if args.method == "smoother":
+        from pdr.smooth.fixed_lag import FixedLagSmoother
+
         if soft:
             stance_cfg = dataclasses.replace(cfg.stance, learned_soft=True)
             cfg = dataclasses.replace(cfg, stance=stance_cfg)
-        estimator = smoother(source.array, gravity, cfg)
+        estimator = FixedLagSmoother(source.array, gravity, cfg)
         config = to_dict(cfg)
     else:
         from pdr.ekf.filter import EkfConfig, EkfStream
 
         ekf = EkfConfig()
-        estimator = EkfStream(source.array, gravity, ekf)
+        given = {} if gravity is None else {"gravity": gravity}  # else the EKF's default
+        estimator = EkfStream(source.array, config=ekf, **given)
+        gravity = estimator.gravity
         config = {"ekf": dataclasses.asdict(ekf), "gravity": gravity}
     mode = kind + "-follow" * args.follow + "-realtime" * args.realtime
     info = {"input": "stdin" if kind == "stdin" else str(args.input), "mode": mode,

@@ -51,7 +51,8 @@ class WriteError(PdrError, OSError):
         self.path = Path(path)
 
 
-def _fsync(path: Path, directory: bool = False) -> None:
+def fsync_path(path: Path, directory: bool = False) -> None:
+    """Fsync the file ``path``, or with ``directory`` the folder (EINVAL there is no error)."""
     fd = os.open(path, os.O_RDONLY | (os.O_DIRECTORY if directory else 0))
     try:
         os.fsync(fd)
@@ -84,9 +85,9 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         tmp = Path(name)
         tmp.chmod(0o666 & ~_UMASK)
         yield tmp
-        _fsync(tmp)
+        fsync_path(tmp)
         os.replace(tmp, path)
-        _fsync(path.parent, directory=True)
+        fsync_path(path.parent, directory=True)
     except WriteError:
         raise
     except OSError as e:
@@ -237,7 +238,7 @@ def write_csv_atomic(path: str | Path, columns: Mapping[str, object]) -> None:
     formatting: ``1``, ``0.000001``, ``1e-7``, ``1e+10``), NaN as ``NaN`` as the walk format
     says, booleans as ``true``/``false``. With pyarrow (the ``parquet`` extra) Arrow's writer
     does it, ten times faster than pandas (20,654 rows × 64 columns: 0.2 s against 2.6 s);
-    without it :func:`_csv_body` writes the same text.
+    without it :func:`csv_body` writes the same text.
 
     Raises:
         ValueError: a column that is not numeric (or boolean), or not 1-D, or lengths that
@@ -259,7 +260,7 @@ def write_csv_atomic(path: str | Path, columns: Mapping[str, object]) -> None:
         pa = None
     with atomic_path(path) as tmp:  # any OSError, also Arrow's, names ``path``
         if pa is None:
-            body = _csv_body(arrays.values())
+            body = csv_body(arrays.values())
         else:
             table = pa.table({name: pa.array(a) for name, a in arrays.items()})
             buffer = io.BytesIO()
@@ -270,7 +271,7 @@ def write_csv_atomic(path: str | Path, columns: Mapping[str, object]) -> None:
             f.write(body)
 
 
-def _csv_body(columns: Iterable) -> bytes:
+def csv_body(columns: Iterable) -> bytes:
     """The rows of 1-D numeric arrays as Arrow's CSV writer formats them, NaN as ``NaN``."""
     texts = []
     for a in columns:

@@ -152,21 +152,27 @@ def frame_to_walk(df: pd.DataFrame, array: ArrayGeometry, meta: dict, source: st
 _DELIMITERS = {";": "semicolon", "\t": "tab", "|": "vertical bar", " ": "space"}
 
 
+def header_delimiter(header: str) -> str | None:
+    """What separates a header line without a comma, e.g. ``"';' (semicolon)"``; else None."""
+    if "," in header:
+        return None
+    for sep, name in _DELIMITERS.items():
+        if sep in header:
+            return f"{sep!r} ({name})"
+    return None
+
+
 def _check_delimiter(imu: Path) -> None:
     """Refuse a CSV whose header is separated by something other than commas."""
     with open(imu, encoding="utf-8", errors="replace") as f:
-        header = f.readline().strip()
-    if "," in header:
-        return
-    for sep, name in _DELIMITERS.items():
-        if len(header.split(sep)) > 1:
-            raise WalkFormatError(
-                imu,
-                f"the header is separated by {sep!r} ({name}), not commas: the walk format "
-                "wants comma-separated values with '.' as decimal point (e.g. pandas "
-                "to_csv(..., sep=','))",
-                row=0,
-            )
+        sep = header_delimiter(f.readline().strip())
+    if sep is not None:
+        raise WalkFormatError(
+            imu,
+            f"the header is separated by {sep}, not commas: the walk format wants "
+            "comma-separated values with '.' as decimal point (e.g. pandas to_csv(..., sep=','))",
+            row=0,
+        )
 
 
 def _imu_file(path: Path) -> Path:
@@ -251,12 +257,21 @@ def _parquet(call, *args, **kwargs):
         raise MissingExtraError("pyarrow", "a walk in parquet") from None
 
 
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"meta.json: {type(o).__name__} is not JSON serializable")
+def json_text(obj, name: str) -> str:
+    """``obj`` as the text of the JSON file ``name``, numpy scalars and arrays as numbers, lists.
+
+    Raises:
+        TypeError: a value JSON cannot hold (the message names the file).
+    """
+
+    def default(o):
+        if isinstance(o, np.generic):
+            return o.item()
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+        raise TypeError(f"{name}: {type(o).__name__} is not JSON serializable")
+
+    return json.dumps(obj, indent=1, default=default) + "\n"
 
 
 def write_walk(walk: Walk, path: str | Path, fmt: Literal["csv", "parquet"] = "csv") -> None:
@@ -280,7 +295,7 @@ def write_walk(walk: Walk, path: str | Path, fmt: Literal["csv", "parquet"] = "c
     name = IMU_FILES[fmt]
     extras = [c for c in df.columns if c not in set(known_columns(walk.array.n_sensors))]
     check_values(df, str(path / name), extras)
-    meta_text = json.dumps(walk.meta, indent=1, default=_json_default) + "\n"
+    meta_text = json_text(walk.meta, "meta.json")
     table = _parquet(df.to_parquet, None, index=False) if fmt == "parquet" else None
     path.mkdir(parents=True, exist_ok=True)
     if table is not None:

@@ -33,15 +33,15 @@ def _labels(name: str, s: np.ndarray) -> np.ndarray:
     return s.astype(np.int8)
 
 
-def write_trajectory(path: str | Path, traj: Trajectory) -> None:
-    """Write ``traj`` as ``trajectory.csv`` (atomically).
+def trajectory_columns(traj: Trajectory) -> dict[str, np.ndarray]:
+    """The columns of ``traj`` in the trajectory format, by name in the file's order.
 
-    Columns: ``t, px..pz, qw..qz, vx..vz``, then ``bg{i}_x..z`` and ``ba{i}_x..z`` per sensor
-    where estimated, ``stance`` where given, then the ``std_*`` columns in ``traj.std``'s order.
+    ``t, px..pz, qw..qz, vx..vz``, then ``bg{i}_x..z`` and ``ba{i}_x..z`` per sensor where
+    estimated, ``stance`` (0/1) where given, then the ``std_*`` columns in ``traj.std``'s order.
 
-    Args:
-        path: the file to write (e.g. ``out/trajectory.csv``).
-        traj: the trajectory; every array has T rows.
+    Raises:
+        ValueError: stance not 0/1, a ``traj.std`` name not starting with ``std_``, a column
+            without T rows.
     """
     t_len = len(traj.t)
     data = dict(
@@ -64,7 +64,17 @@ def write_trajectory(path: str | Path, traj: Trajectory) -> None:
     for name, v in data.items():
         if np.shape(v) != (t_len,):
             raise ValueError(f"trajectory column {name!r} has shape {np.shape(v)}, not ({t_len},)")
-    write_csv_atomic(path, data)
+    return data
+
+
+def write_trajectory(path: str | Path, traj: Trajectory) -> None:
+    """Write ``traj`` as ``trajectory.csv`` (atomically), the columns of :func:`trajectory_columns`.
+
+    Args:
+        path: the file to write (e.g. ``out/trajectory.csv``).
+        traj: the trajectory; every array has T rows.
+    """
+    write_csv_atomic(path, trajectory_columns(traj))
 
 
 def _read_table(path: Path, required: tuple[str, ...]) -> pd.DataFrame:

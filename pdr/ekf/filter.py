@@ -787,14 +787,13 @@ class EkfStream:
         self._last_t = -np.inf
         # Start-up: the readings (combined, not held) since the first stance sample.
         self._held: list[tuple[np.ndarray, ...]] = []
-        # Carried once started: the last held readings, the times and rates of the last two
-        # samples (for the central difference), the forces of the last one (its step is next).
-        self._last_omega = self._last_fp = None
+        # Carried once started: the times and (held) rates of the last two samples (for the
+        # central difference), the held force and p̄ of the last one (its step is next).
         self._tail_t, self._tail_w = np.zeros(0), np.zeros((0, 3))
-        self._pend_f, self._pend_p = np.zeros((0, 3)), np.zeros((0, 3))
+        self._pend_fp = np.zeros((0, 6))
         self._n_in = self._n_out = self._before = self._updates = 0
         self._start_t: float | None = None
-        self._status, self._failed_t = "filtered", None
+        self._failed_t: float | None = None
 
     def push(
         self, t: np.ndarray, gyr: np.ndarray, acc: np.ndarray, stance: np.ndarray
@@ -862,7 +861,8 @@ class EkfStream:
         details = {"samples": self._n_in, "estimated": self._n_out,
                    "before_start": self._before, "start_t": self._start_t,
                    "failed_at_t": self._failed_t}  # fmt: skip
-        return OnlineSummary(status=self._status, updates=self._updates, details=details)
+        status = "filtered" if self._failed_t is None else "failed"
+        return OnlineSummary(status=status, updates=self._updates, details=details)
 
     # ---- inside -------------------------------------------------------------------------------
 
@@ -878,15 +878,12 @@ class EkfStream:
         end = moving[0] if len(moving) else len(t)
         self._filter = _Filter(_tilt(f[:end].mean(0)[None]), self.gravity, self.cfg)
         self._start_t = float(t[0])
-        self._last_omega, self._last_fp = omega[-1], fp[-1]
         return self._rows(t, omega, fp, w)
 
     def _steady(self, chunk: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
         """A chunk's readings, unmeasured ones held from before (the filter runs)."""
         t, omega, g_ok, fp, a_ok, w = chunk
-        omega, fp = _hold(omega, g_ok, self._last_omega), _hold(fp, a_ok, self._last_fp)
-        self._last_omega, self._last_fp = omega[-1], fp[-1]
-        return t, omega, fp, w
+        return t, _hold(omega, g_ok, self._tail_w[-1]), _hold(fp, a_ok, self._pend_fp[-1]), w
 
     def _rows(
         self, t: np.ndarray, omega: np.ndarray, fp: np.ndarray, w: np.ndarray
@@ -895,9 +892,9 @@ class EkfStream:
         n, c = len(t), len(self._tail_t)
         big_t = np.concatenate([self._tail_t, t])
         big_w = np.concatenate([self._tail_w, omega])
-        forces = np.concatenate([self._pend_f, fp[:, :3]])
-        p_bar = np.concatenate([self._pend_p, fp[:, 3:]])
-        o = c - len(self._pend_f)  # big_t index of forces[0]
+        forces = np.concatenate([self._pend_fp[:, :3], fp[:, :3]])
+        p_bar = np.concatenate([self._pend_fp[:, 3:], fp[:, 3:]])
+        o = c - len(self._pend_fp)  # big_t index of forces[0]
         m = len(forces) - 1  # the samples whose successor is in: their step can run
         f_step = forces[:m]
         if self._lever:
@@ -919,10 +916,10 @@ class EkfStream:
             x, rot, cov = filt.record()
             out_x[j], out_r[j], out_cov[j] = x[0], rot[0], cov[0]
         self._tail_t, self._tail_w = big_t[-2:], big_w[-2:]
-        self._pend_f, self._pend_p = forces[-1:], p_bar[-1:]
+        self._pend_fp = fp[-1:]
         self._n_out += n
         bad = ~np.isfinite(out_x).all(1)
         if bad.any() and self._failed_t is None:
-            self._status, self._failed_t = "failed", float(t[np.flatnonzero(bad)[0]])
+            self._failed_t = float(t[np.flatnonzero(bad)[0]])
         rows = _trajectory(t, out_x, out_r, out_cov, self._r_sb, stance_mask(w))
         return OnlineUpdate(head=rows, final=rows)

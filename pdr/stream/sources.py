@@ -100,10 +100,9 @@ class Source:
     Attributes:
         array: the array geometry (K sensors).
         name: the input, for messages (a path, or ``stdin``).
-        gravity: m/s², the walk's meta.json ``gravity``, or None (the config's then).
+        gravity: m/s², the walk's meta.json ``gravity``, or None (the config's, or the EKF's, then).
         rate_hz: the nominal sample rate where known before the samples (a walk), else None.
         checked: whether the whole input's units and values were checked already (a walk).
-        inputs: the files read (an output must not be one of them).
         ended: why :meth:`read` returned None (``"end of input"``, ``"idle timeout …"``).
         bad_lines: lines skipped; bad_examples: the first :data:`SHOWN_BAD_LINES` of them.
         glitches: readings beyond the glitch limits, set to NaN.
@@ -114,7 +113,6 @@ class Source:
     gravity: float | None = None
     rate_hz: float | None = None
     checked: bool = False
-    inputs: list[Path]
     ended: str = ""
 
     def __init__(self) -> None:
@@ -153,7 +151,7 @@ class WalkSource(Source):
         wait: Callable[[float], object] = time.sleep,
         clock: Callable[[], float] = time.monotonic,
     ):
-        from pdr.data.io import read_walk, walk_files
+        from pdr.data.io import read_walk
 
         super().__init__()
         self.walk = read_walk(path)
@@ -161,7 +159,6 @@ class WalkSource(Source):
         self.name = str(path)
         self.gravity = float(self.walk.meta["gravity"]) if "gravity" in self.walk.meta else None
         self.rate_hz = self.walk.rate
-        self.inputs = walk_files(path)
         self._realtime, self._wait, self._clock = realtime, wait, clock
         self._i, self._wall0 = 0, None
 
@@ -203,19 +200,18 @@ class LineParser:
     """
 
     def __init__(self, header: str, array: ArrayGeometry, source: str):
+        from pdr.data.io import header_delimiter
         from pdr.data.screen import LIMITS
 
+        sep = header_delimiter(header)
+        if sep is not None:
+            raise WalkFormatError(source, f"the header is separated by {sep}, not commas as in "
+                                  "imu.csv", row=0)  # fmt: skip
         names = [c.strip() for c in header.split(",")]
-        if len(names) == 1:
-            for sep, what in ((";", "semicolon"), ("\t", "tab"), ("|", "vertical bar")):
-                if sep in header:
-                    why = f"the header is separated by {sep!r} ({what}), not commas as in imu.csv"
-                    raise WalkFormatError(source, why, row=0)
         check_columns(names, array.n_sensors, source)
         k = array.n_sensors
         self.names = names
         self.source = source
-        self.k = k
         self._t = names.index("t")
         self._sensor_names = sensor_columns("gyr", k) + sensor_columns("acc", k)
         self._sensors = [names.index(c) for c in self._sensor_names]
@@ -386,7 +382,6 @@ class CsvFileSource(_LineSource):
     ):
         super().__init__(array, str(path))
         self.path = Path(path)
-        self.inputs = [self.path]
         self._file = open(self.path, "rb")  # closed by close()
         self._follow, self._idle = follow, idle_timeout
         self._wait, self._clock = wait, clock
@@ -446,7 +441,6 @@ class StdinSource(_LineSource):
 
     def __init__(self, array: ArrayGeometry, stream: BinaryIO | None = None):
         super().__init__(array, "stdin")
-        self.inputs = []
         # Its own reader of a duplicate of fd 0, not sys.stdin: a stream ended by a signal while
         # stdin stays open leaves the thread blocked in a read, holding its reader's lock, and
         # the interpreter's shutdown would then abort on sys.stdin's (exit status -6).

@@ -1,12 +1,13 @@
 """Outputs of ``pdr stream``: ``head.csv`` and ``trajectory.csv`` written as the estimates come.
 
-Both files are in the trajectory format (``docs/walk-format.md``), with the columns and the
-number formatting of :func:`pdr.data.results.write_trajectory` (floats in their shortest
-round-trip form, NaN as ``NaN``, stance 0/1). While the stream runs, rows are appended to
-``NAME.partial`` whole lines at a time, each append one write, flushed to the operating
-system, so that a stream killed at any point leaves a ``.partial`` that holds valid rows up to
-its last estimate. At the end (:meth:`StreamOutputs.close`) the files are fsynced and renamed
-into place, then ``report.json`` and ``manifest.json`` are written as one unit
+Both files are in the trajectory format (``docs/walk-format.md``): the columns of
+:func:`pdr.data.results.trajectory_columns` (and its checks) and the number formatting of
+:func:`pdr.data.results.write_trajectory` (floats in their shortest round-trip form, NaN as
+``NaN``, stance 0/1). While the stream runs, rows are appended to ``NAME.partial`` whole lines
+at a time, each append one write, flushed to the operating system, so that a stream killed at
+any point leaves a ``.partial`` that holds valid rows up to its last estimate. At the end
+(:meth:`StreamOutputs.close`) the files are fsynced and renamed into place, then
+``report.json`` and ``manifest.json`` are written as one unit
 (:func:`pdr.data.atomic.write_unit`).
 
 The header is fixed by the first rows: the pose columns, the bias columns of K sensors, stance,
@@ -17,15 +18,22 @@ marginals) gets NaN there; a column the header lacks is left out, with one warni
 
 from __future__ import annotations
 
-import json
 import os
 import warnings
 from pathlib import Path
 
 import numpy as np
 
-from pdr.data.atomic import MANIFEST, WriteError, _csv_body, write_text_atomic, write_unit
-from pdr.data.results import POSE_COLUMNS
+from pdr.data.atomic import (
+    MANIFEST,
+    WriteError,
+    csv_body,
+    fsync_path,
+    write_text_atomic,
+    write_unit,
+)
+from pdr.data.io import json_text
+from pdr.data.results import trajectory_columns
 from pdr.data.trajectory import Trajectory
 from pdr.stream.estimator import OnlineUpdate
 
@@ -45,21 +53,6 @@ def _standard_std(k: int) -> list[str]:
     return cols + [f"std_{b}{i}_{a}" for b in ("bg", "ba") for i in range(k) for a in "xyz"]
 
 
-def trajectory_columns(traj: Trajectory) -> dict[str, np.ndarray]:
-    """The columns of ``traj`` as :func:`pdr.data.results.write_trajectory` orders them."""
-    data = dict(zip(POSE_COLUMNS, [traj.t, *np.asarray(traj.p_l).T, *np.asarray(traj.q_lb).T,
-                                   *np.asarray(traj.v_l).T], strict=True))  # fmt: skip
-    for prefix, b in (("bg", traj.b_g), ("ba", traj.b_a)):
-        if b is not None:
-            b = np.asarray(b)
-            data.update({f"{prefix}{i}_{a}": b[:, i, j] for i in range(b.shape[1])
-                         for j, a in enumerate("xyz")})  # fmt: skip
-    if traj.stance is not None:
-        data["stance"] = np.asarray(traj.stance).astype(np.int8)
-    data.update(traj.std)
-    return data
-
-
 class RowFile:
     """One trajectory-format file appended row by row (``NAME.partial``), renamed at the end."""
 
@@ -67,7 +60,6 @@ class RowFile:
         self.path = Path(path)
         self.partial = partial_path(self.path)
         self.rows = 0
-        self.last_t: float | None = None
         self._fd: int | None = None
         self._columns: list[str] | None = None
         self._warned = False
@@ -106,7 +98,6 @@ class RowFile:
             rows = self.format(traj)
         self._write(rows[1])
         self.rows += len(traj.t)
-        self.last_t = float(traj.t[-1])
 
     def format(self, traj: Trajectory) -> tuple[list[str], bytes]:
         """The file's columns and the text of the rows of ``traj`` (opening the file first)."""
@@ -120,7 +111,7 @@ class RowFile:
             warnings.warn(f"{self.path}: column(s) {', '.join(extra)} came after the header was "
                           "written and are left out", stacklevel=2)  # fmt: skip
         nan = np.full(len(traj.t), np.nan)
-        return self._columns, _csv_body([np.asarray(columns.get(c, nan)) for c in self._columns])
+        return self._columns, csv_body([np.asarray(columns.get(c, nan)) for c in self._columns])
 
     def close(self, path: Path | None = None) -> None:
         """Fsync and rename the ``.partial`` onto its name (``path``: the same, from write_unit)."""
@@ -131,28 +122,9 @@ class RowFile:
             os.close(self._fd)
             self._fd = None
             os.replace(self.partial, path or self.path)
-            _fsync_folder(self.path.parent)
+            fsync_path(self.path.parent, directory=True)
         except OSError as e:
             raise WriteError(self.path, e) from e
-
-
-def _json_default(o):
-    """JSON of numpy scalars and arrays (an estimator's counts)."""
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"report.json: {type(o).__name__} is not JSON serializable")
-
-
-def _fsync_folder(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        os.fsync(fd)
-    except OSError:  # file systems that cannot sync a folder
-        pass
-    finally:
-        os.close(fd)
 
 
 class StreamOutputs:
@@ -181,6 +153,6 @@ class StreamOutputs:
         A file without any row is not written (``report.json`` says why).
         """
         writers = {f.path.name: f.close for f in (self.final, self.head) if f.rows}
-        text = json.dumps(report, indent=1, default=_json_default) + "\n"
+        text = json_text(report, REPORT)
         writers[REPORT] = lambda path: write_text_atomic(path, text)
         write_unit(self.out, writers)

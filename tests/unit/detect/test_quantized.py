@@ -1,6 +1,7 @@
 """The shipped int8 stance model (``models/stance_detector_int8.onnx``) against the float32 one."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -110,6 +111,9 @@ def test_the_quantize_command_rebuilds_the_shipped_file(models, shared_data, tmp
         pytest.skip(
             f"the file was made with onnxruntime {made_with}, not {onnxruntime.__version__}"
         )
+    import onnx
+    from onnx import numpy_helper
+
     from pdr.bench.datasets import load_walks
     from pdr.detect.scores import PYSHOE_TRAIN
     from training.quantize import quantize, walk_features
@@ -117,6 +121,22 @@ def test_the_quantize_command_rebuilds_the_shipped_file(models, shared_data, tmp
     features = walk_features(models[0], load_walks("pyshoe", PYSHOE_TRAIN, root=shared_data))
     out = tmp_path / "q.onnx"
     settings = quantize(model_path("stance_detector.onnx"), out, "static", features)
-    assert sha256_file(out) == models[1].card["sha256"]
     card = json.loads(model_path(INT8).with_suffix(".json").read_text())["quantization"]
     assert {k: card[k] for k in settings} == settings
+    # the same graph and parameters; not bit for bit: the activation ranges come from float32
+    # convolutions, whose last bits may differ on another CPU (here the file is identical)
+    made, shipped = (onnx.load(str(f)) for f in (out, model_path(INT8)))
+    assert [n.op_type for n in made.graph.node] == [n.op_type for n in shipped.graph.node]
+    a = {i.name: numpy_helper.to_array(i) for i in made.graph.initializer}
+    b = {i.name: numpy_helper.to_array(i) for i in shipped.graph.initializer}
+    assert a.keys() == b.keys()
+    for name, x in a.items():
+        if np.issubdtype(x.dtype, np.floating):  # scales (and float constants)
+            np.testing.assert_allclose(x, b[name], rtol=1e-5, err_msg=name)
+        else:  # int8 weights, int32 biases, zero points: a rounding step at most
+            assert np.abs(x.astype(np.int64) - b[name].astype(np.int64)).max(initial=0) <= 1
+    walk = simulate_preset("random", duration=10.0, seed=2, rate=200.0, array="single")
+    args = walk.t, walk.gyr, walk.acc, walk.array.r_sb
+    shutil.copy(model_path(INT8).with_suffix(".json"), out.with_suffix(".json"))  # its contract
+    p_made, p_shipped = OnnxStanceDetector(out).predict_proba(*args), models[1].predict_proba(*args)
+    assert np.abs(p_made - p_shipped).max() < 1e-3

@@ -14,6 +14,7 @@ from pdr.sim import simulate_preset
 from pdr.sim.sensors import SensorConfig
 
 GRID = np.arange(0.5, 9.5, 0.01)  # s, the common time grid of the F1 comparisons
+F32_ROUNDOFF = 1e-6  # probabilities in [0, 1]: a few float32 ulps of 1
 
 
 @pytest.fixture(scope="module")
@@ -80,8 +81,11 @@ def test_output_does_not_depend_on_chunking(det, rate):
     whole, _ = run(det, w.t[:n], gyr, acc, rate, n)
     assert whole.dtype == np.float32 and whole.shape == (n,)
     assert np.isfinite(whole).all() and whole.std() > 0.1
+    # chunks run the float32 network on inputs of other lengths, whose kernels may round
+    # differently on another CPU: equal to float32 round-off, not bit for bit
     for chunk in (1, 7, 100):
-        np.testing.assert_array_equal(run(det, w.t[:n], gyr, acc, rate, chunk)[0], whole)
+        np.testing.assert_allclose(run(det, w.t[:n], gyr, acc, rate, chunk)[0], whole,
+                                   rtol=0, atol=F32_ROUNDOFF)  # fmt: skip
     # t=None: the times n / rate_hz
     implied, _ = run(det, np.arange(n) / rate, gyr, acc, rate, 7)
     np.testing.assert_array_equal(run(det, None, gyr, acc, rate, 7, times=False)[0], implied)
@@ -178,7 +182,7 @@ def test_stance_stream_takes_regular_time_stamps_and_ignores_them(det):
         p, s = stream_all(det, w.t, w.gyr, w.acc, chunk, rate=200.0)
         assert type(s) is StanceStream and not s.resampled and s.resampled_from is None
         assert s.latency_s == det.lookahead / det.rate_hz
-        np.testing.assert_array_equal(p, plain)
+        np.testing.assert_allclose(p, plain, rtol=0, atol=F32_ROUNDOFF)  # other chunk lengths
     np.testing.assert_allclose(plain, det.predict_proba(w.t, w.gyr, w.acc, np.eye(3)[None]),
                                atol=1e-6)  # fmt: skip
     # time stamps rounded to 1 ms at 205 Hz (intervals of 4 and 5 ms) are regular too
@@ -227,12 +231,13 @@ def test_irregular_200_hz_time_stamps_take_the_resampled_path(det):
     assert whole.dtype == np.float32 and whole.shape == (n,) and np.isfinite(whole).all()
     # the output does not depend on the chunking, the switch included
     for chunk in (1, 7, first, 100):
-        np.testing.assert_array_equal(stream_all(det, w.t, w.gyr, w.acc, chunk, 200.0)[0], whole)
+        np.testing.assert_allclose(stream_all(det, w.t, w.gyr, w.acc, chunk, 200.0)[0], whole,
+                                   rtol=0, atol=F32_ROUNDOFF)  # fmt: skip
     # before the switch it is the uniform path's (the whole-walk output); the probabilities not
     # out at the switch come from the resampled path, started warm on the samples before it
     uniform = det.predict_proba(w.t, w.gyr, w.acc, np.eye(3)[None])
     out = first - det.lookahead
-    np.testing.assert_array_equal(whole[:out], uniform[:out])
+    np.testing.assert_allclose(whole[:out], uniform[:out], rtol=0, atol=F32_ROUNDOFF)
     np.testing.assert_allclose(whole[out:first], uniform[out:first], atol=1e-3)
     assert det.lookahead / det.rate_hz < s.latency_s < 0.1
     # and it detects the stance as well as on the regular walk, the pause left out
@@ -248,7 +253,7 @@ def test_a_resampled_stance_stream_keeps_its_stated_latency_and_causality(det):
     s2 = det.stream(np.eye(3)[None], rate_hz=200.0)
     out = s2.push(w.gyr[~late], w.acc[~late], w.t[~late])
     assert s2.resampled and len(out) >= early.sum()
-    np.testing.assert_array_equal(out[: early.sum()], p[early])
+    np.testing.assert_allclose(out[: early.sum()], p[early], rtol=0, atol=F32_ROUNDOFF)
 
 
 def test_stance_stream_checks_its_time_stamps(det):

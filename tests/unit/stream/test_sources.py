@@ -50,6 +50,8 @@ def test_line_parser_refuses_a_header_of_another_format():
         LineParser("t,gx,gy,gz,ax,ay,az", SINGLE, "rec.csv")
     with pytest.raises(WalkFormatError, match="separated by ';'"):
         LineParser(HEADER.replace(",", ";"), SINGLE, "rec.csv")
+    with pytest.raises(WalkFormatError, match=r"separated by ' ' \(space\), not commas as in imu"):
+        LineParser(HEADER.replace(",", " "), SINGLE, "rec.csv")  # as read_walk names them
 
 
 def test_walk_source_plays_every_sample_in_order(sim_walk):
@@ -166,7 +168,7 @@ def test_stdin_source_reads_lines_from_a_stream(sim_walk, sim_lines):
     walk, _ = sim_walk
     src = StdinSource(walk.array, io.BytesIO("".join(sim_lines).encode()))
     assert_same_samples(read_all(src, chunk=64), walk)
-    assert src.ended == "end of input" and src.inputs == []
+    assert src.ended == "end of input"
 
 
 def test_a_header_with_a_byte_order_mark_and_crlf_lines_are_read(sim_walk, sim_lines):

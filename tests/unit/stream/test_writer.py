@@ -1,4 +1,6 @@
+import errno
 import os
+import stat
 
 import numpy as np
 import pytest
@@ -60,3 +62,42 @@ def test_a_failed_append_names_the_file(traj, tmp_path):
     os.close(f._fd)  # the descriptor goes bad, as on a lost disk
     with pytest.raises(WriteError, match="cannot write .*trajectory.csv.partial"):
         f.append(rows(traj, slice(2, 4)))
+
+
+def test_rows_are_checked_as_the_trajectory_writer_checks_them(traj, tmp_path):
+    misnamed = rows(traj, slice(0, 5))
+    misnamed.std = {"px": misnamed.std["std_px"]}
+    short = rows(traj, slice(0, 5))
+    short.v_l = short.v_l[:-1]
+    for bad, why in ((misnamed, "std column names start with 'std_', got 'px'"),
+                     (short, r"column 'vx' has shape \(4,\), not \(5,\)")):  # fmt: skip
+        with pytest.raises(ValueError, match=why):
+            write_trajectory(tmp_path / "whole.csv", bad)
+        f = RowFile(tmp_path / "trajectory.csv")
+        with pytest.raises(ValueError, match=why):
+            f.append(bad)
+        assert not f.partial.exists() and f.rows == 0  # refused before the file is opened
+
+
+def test_a_folder_that_cannot_be_synced_is_passed_over_but_a_failed_sync_is_not(
+    traj, tmp_path, monkeypatch
+):
+    from pdr.data.atomic import WriteError
+
+    real, code = os.fsync, errno.EINVAL  # EINVAL: a file system that cannot sync a folder
+
+    def fsync(fd):
+        if stat.S_ISDIR(os.fstat(fd).st_mode):
+            raise OSError(code, os.strerror(code))
+        real(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    f = RowFile(tmp_path / "a.csv")
+    f.append(rows(traj, slice(0, 2)))
+    f.close()
+    assert f.path.is_file()
+    code = errno.EIO
+    f = RowFile(tmp_path / "b.csv")
+    f.append(rows(traj, slice(0, 2)))
+    with pytest.raises(WriteError, match=f"cannot write .*b.csv: {os.strerror(errno.EIO)}"):
+        f.close()
