@@ -4,7 +4,8 @@ A :class:`Factor` is a residual function of :mod:`pdr.smooth.factors` bound to t
 touches (at node k and/or k+1), its per-node data and per-row weights. Its Jacobian blocks with
 respect to the tangent perturbations of those variables (``x ⊕ δ`` at ``δ = 0``, see
 :mod:`pdr.smooth.state`) come from the factor's analytic ``jacobian`` where it has one (the hot
-factors: gyroscope, accelerometer, orientation dynamics, orientation prior), else from
+factors: gyroscope, accelerometer, orientation dynamics, orientation prior), a linear factor's
+of vector variables from its residual at unit inputs (:func:`_linear_jacobian`), else from
 reverse-mode autograd over all rows (nodes × sensors) at once (:func:`_autograd_jacobian`): one
 zero perturbation δ per row and variable, one backward pass per residual component. Rows are
 independent (row m reads only its own node's values), so the gradient of a component's sum over
@@ -898,7 +899,24 @@ def _rows_jacobian(
     """
     if analytic and f.jacobian is not None:
         return f.jacobian(*values, *data)
+    if analytic and f.linear and all(ref.name != "q_lb" for ref in f.variables):
+        return f.fn(*values, *data), _linear_jacobian(f, values, data)
     return _autograd_jacobian(f, *values, *data)
+
+
+def _linear_jacobian(f: Factor, values: list[Tensor], data: list[Tensor]) -> Tensor:
+    """Jacobian ``(M, R, D)`` of a linear factor of vector variables: its residual at unit inputs.
+
+    Column j is ``r(e_j) - r(0)``: the D + 1 evaluations at 0 and at each unit input run as one
+    (broadcast along a leading axis). For the model's linear factors ``r(0) = 0``, so column j is
+    ``r(e_j)`` as evaluated, the same arithmetic as the residual's own (``-T/s`` stays a
+    multiple of I), and D + 1 cheap element-wise passes replace R backward passes.
+    """
+    m, d = values[0].shape[0], 3 * len(values)
+    basis = values[0].new_zeros(d + 1, m, d)
+    basis[1:].diagonal(dim1=0, dim2=2).fill_(1.0)  # basis[1 + j, :, j] = 1
+    r = f.fn(*(basis[..., 3 * i : 3 * i + 3] for i in range(len(values))), *data)
+    return (r[1:] - r[:1]).permute(1, 2, 0)
 
 
 def _autograd_jacobian(f: Factor, *args: Tensor) -> tuple[Tensor, Tensor]:
@@ -1017,7 +1035,7 @@ def check_jacobians(
             continue
         jacs = [jac]
         errors = []
-        if f.jacobian is not None:
+        if f.jacobian is not None or f.linear:
             r_a, jac_a = _rows_jacobian(f, values, list(f.data), analytic=True)
             jacs.append(jac_a)
             errors.append(r_a - r)

@@ -64,8 +64,10 @@ def _problem(truth, array, dtype: torch.dtype):
 def test_analytic_jacobians_equal_autograd_and_central_differences(truth, array, dtype):
     problem, x = _problem(truth, array, dtype)
     assert {f.name for f in problem.factors if f.jacobian is not None} == HOOKED
-    for f in problem.factors:
-        if f.jacobian is None:
+    linear = {f.name for f in problem.factors if f.linear and f.jacobian is None}
+    assert {"velocity", "zero_velocity", "gyro_bias_walk", "prior_position"} <= linear, linear
+    for f in problem.factors:  # the hooked ones and the linear ones (residual at unit inputs)
+        if f.jacobian is None and not f.linear:
             continue
         values = problem._values(f, x)
         r_ref, j_ref = _rows_jacobian(f, values, list(f.data), analytic=False)
