@@ -7,7 +7,14 @@ import torch
 from pdr.data.array import load_array
 from pdr.data.walk import ArrayGeometry, Walk, to_batch
 from pdr.ekf import EkfConfig, ekf_trajectory, run_ekf
-from pdr.ekf.filter import _exp_jl, _inject, _propagate, _stance_model, _stance_prediction
+from pdr.ekf.filter import (
+    _exp_jl,
+    _inject,
+    _matrix_to_quat,
+    _propagate,
+    _stance_model,
+    _stance_prediction,
+)
 from pdr.geometry import matrix_to_quat, quat_to_matrix, quat_yaw, so3_exp, so3_log
 from pdr.metrics import armse_2d, evaluate
 
@@ -406,3 +413,19 @@ print("ok", [m for m in sys.modules if m.split(".")[0] == "torch" and sys.module
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["ok", "[]"]
+
+
+def test_numpy_matrix_to_quat_is_the_torch_one_in_every_branch():
+    # random rotations, and near-half turns about x, y, z (Shepperd's other three branches)
+    rng = np.random.default_rng(4)
+    phi = rng.normal(size=(200, 3))
+    for axis in range(3):
+        half = np.zeros((20, 3))
+        half[:, axis] = np.pi - rng.uniform(0, 0.1, 20)
+        half += rng.normal(scale=0.05, size=(20, 3))
+        phi = np.concatenate((phi, half))
+    r = quat_to_matrix(so3_exp(torch.from_numpy(phi))).numpy()
+    q_np, q_torch = _matrix_to_quat(r), matrix_to_quat(torch.from_numpy(r)).numpy()
+    np.testing.assert_allclose(q_np, q_torch, atol=1e-12)
+    assert (q_np[:, 0] >= 0).all()
+    np.testing.assert_allclose(np.linalg.norm(q_np, axis=-1), 1.0, atol=1e-12)

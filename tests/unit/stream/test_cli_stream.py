@@ -411,3 +411,31 @@ def test_the_fixed_lag_smoother_streams_every_sample_once(sim_walk, tmp_path):
     assert np.isfinite(final.p_l).all()
     r = report(out)
     assert r["method"] == "smoother" and r["config"]["online"]["lag"] >= 0
+
+
+class DivergingFilter(EkfStream):
+    """The EKF fed accelerations 1e200 times too large from ``t_bad`` on: it diverges there."""
+
+    def __init__(self, array, t_bad):
+        super().__init__(array, 9.81)
+        self.t_bad = t_bad
+
+    def push(self, t, gyr, acc, stance):
+        acc = np.where((np.asarray(t) >= self.t_bad)[:, None, None], acc * 1e200, acc)
+        with np.errstate(over="ignore", invalid="ignore"):
+            return super().push(t, gyr, acc, stance)
+
+
+def test_an_estimator_that_fails_ends_the_stream_with_exit_3_and_says_so(sim_walk, tmp_path):
+    walk, path = sim_walk
+    t_bad = float(walk.t[walk.n_samples // 2])
+    driver = StreamDriver(WalkSource(path), lambda rate: LabelStance("w"),
+                          DivergingFilter(walk.array, t_bad), StreamOutputs(tmp_path),
+                          chunk=16)  # fmt: skip
+    r = driver.run()
+    assert driver.exit_status == 3  # not converged: never a silent 0
+    assert r["status"] == "failed" and r["estimator"]["details"]["failed_at_t"] >= t_bad
+    rows = read_trajectory(tmp_path / "trajectory.csv")  # every row came out, the file is whole
+    assert len(rows.t) == walk.n_samples
+    before = rows.t < t_bad
+    assert np.isfinite(rows.p_l[before]).all() and not np.isfinite(rows.p_l[~before]).all()
