@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from pdr.detect.classical import CLASSICAL_DETECTORS
-from pdr.detect.registry import is_learned
+from pdr.detect.registry import is_learned, onnx_path
 from pdr.errors import PdrError
 
 if TYPE_CHECKING:
@@ -199,8 +199,7 @@ def _stance_factory(args, source, cfg: SmootherConfig | None, soft: bool):
     if not is_learned(args.detector):
         raise PdrError(f"unknown detector {args.detector!r}; use learned, "
                        f"{', '.join(CLASSICAL_DETECTORS)} or a path to an .onnx model")  # fmt: skip
-    if args.detector.endswith(".onnx") and not Path(args.detector).is_file():
-        raise PdrError(f"ONNX stance model not found: {args.detector}")
+    onnx_path(args.detector)  # the model file is there (names it if not)
     threshold = args.threshold
     if threshold is None and cfg is not None:
         threshold = cfg.stance.learned_threshold

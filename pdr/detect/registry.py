@@ -101,8 +101,12 @@ def is_learned(detector: str) -> bool:
     return detector == "learned" or detector.endswith(".onnx")
 
 
-def _onnx_path(detector: str) -> Path | None:
-    """Return the ONNX model a detector name refers to, or None for a classical detector."""
+def onnx_path(detector: str) -> Path | None:
+    """Return the ONNX model a detector name refers to, or None for a classical detector.
+
+    Raises:
+        PdrError: the model file is not there, or the name is no detector.
+    """
     if detector == "learned":
         from pdr.resources import model_path
 
@@ -165,7 +169,7 @@ def detect_stance(
         raise PdrError(f"{walk.name}: a walk of {walk.n_samples} sample(s) is too short to detect")
     if threshold is not None and not np.isfinite(threshold):
         raise PdrError(f"threshold must be a finite number, got {threshold}")
-    onnx = _onnx_path(detector)
+    onnx = onnx_path(detector)
     if onnx is not None and (window is not None or config is not None):
         raise PdrError(f"window and config apply to classical detectors only, not {detector!r}")
     if onnx is not None:
@@ -264,5 +268,5 @@ def tune_threshold(
         r = detect_stance(w, detector, window=window, window_mode=window_mode, config=config)
         scores.append(r.statistic if r.statistic is not None else r.p_stance)
         labels.append(w.stance)
-    below = _onnx_path(detector) is None
+    below = onnx_path(detector) is None
     return best_threshold(scores, labels, stance_below=below, grid=grid, n_grid=n_grid)

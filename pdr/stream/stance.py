@@ -87,15 +87,9 @@ class LearnedStance:
         soft: bool = False,
     ):
         from pdr.detect.onnx_detector import OnnxStanceDetector
-        from pdr.detect.registry import LEARNED_MODEL
+        from pdr.detect.registry import onnx_path
 
-        if detector == "learned":
-            from pdr.resources import model_path
-
-            path = model_path(LEARNED_MODEL)
-        else:
-            path = detector
-        self.model = OnnxStanceDetector(path)
+        self.model = OnnxStanceDetector(onnx_path(detector))
         self.threshold = check_learned_threshold(self.model.threshold if threshold is None
                                                  else threshold)  # fmt: skip
         self.soft = soft
