@@ -2,8 +2,11 @@
 
 In a source tree (an editable install, ``pip install -e .``, see README) the shipped files are
 ``configs/`` and ``models/`` beside the ``pdr/`` package, found from ``pdr.__file__``; an install
-that is not editable (``pip install .``, a wheel) has copies under ``<prefix>/share/pdr``
-(``[tool.setuptools.data-files]`` of ``pyproject.toml``). Every command works from any working
+that is not editable (``pip install .``, a wheel) has copies under ``<base>/share/pdr``
+(``[tool.setuptools.data-files]`` of ``pyproject.toml``), where ``<base>`` is the scheme's base:
+the environment's prefix, the user base with ``pip install --user`` (e.g. ``~/.local``), or
+``--prefix DIR``, found from where the package itself was installed
+(``<base>/lib/pythonX.Y/site-packages/pdr``). Every command works from any working
 directory. ``PDR_HOME`` overrides the root. The public
 datasets (:func:`shared_data_root`) are read from ``$PDR_SHARED_DATA``, else ``shared/data``
 beside the repository.
@@ -12,6 +15,7 @@ beside the repository.
 from __future__ import annotations
 
 import os
+import site
 import sys
 from pathlib import Path
 
@@ -22,7 +26,12 @@ def project_root() -> Path:
     if env:
         candidates = [Path(env)]
     else:
-        candidates = [Path(__file__).resolve().parents[1], Path(sys.prefix) / "share" / "pdr"]
+        package = Path(__file__).resolve().parent
+        candidates = [package.parent]  # a source tree
+        if len(package.parents) > 3:  # <base>/lib/pythonX.Y/site-packages/pdr
+            candidates.append(package.parents[3] / "share" / "pdr")
+        bases = (Path(sys.prefix), Path(site.getuserbase()))
+        candidates = list(dict.fromkeys(candidates + [b / "share" / "pdr" for b in bases]))
     for root in candidates:
         if (root / "configs").is_dir():
             return root
