@@ -73,6 +73,9 @@ Tensor = torch.Tensor
 # a level is one piece. Measured on a 2-core AVX-512 CPU, n = 42, B = 1, N = 16,000 (factor and
 # solve): 16 and 256 are 10 % slower than 64, a whole level at once is 1.5 times slower.
 _CPU_PIECE_BLOCKS = 64
+#: The sequential factorization's coupling blocks by ``trsm`` up to this many tangent dimensions
+#: (K = 18 sensors), above it by ``trtri`` and products (:class:`_Coupling`).
+TRSM_MAX_N = 128
 
 
 @dataclass(frozen=True)
@@ -437,17 +440,30 @@ class SequentialFactor(BlockTriFactor):
         """Forward and back substitution in place of the right-hand sides ``xs (B, N, n)``."""
         r, lead, diagonal = (t.detach().numpy() for t in (self.r, self.sub.lead, self.sub.diagonal))
         m = lead.shape[-1]
-        lo, tr, over = 1, 1, 1  # LAPACK flags, positional (keywords cost a µs per call)
+        lo, tr = 1, 1  # LAPACK flags, positional (keywords cost a µs per call)
         for w in np.flatnonzero(self.ok.numpy()):
             rk, sk, dk, c = _columns(r[w]), _columns(lead[w]), diagonal[w], xs[w]
             rest = dk.shape[-1] > 0
             for k in range(len(rk) - 1):  # c_{k+1} -= H[k+1, k] S_k⁻¹ c_k
                 z = blas.potrs(rk[k], c[k], lo)[0]  # a new vector
-                blas.gemv(-1.0, sk[k], z[:m], 1.0, c[k + 1][:m], 0, 1, 0, 1, tr, over)
+                blas.gemv(-1.0, sk[k], z[:m], 1.0, c[k + 1][:m], 0, 1, 0, 1, tr, 1)
                 if rest:
                     c[k + 1][m:] -= dk[k] * z[m:]
+        self._back_substitute(blas, xs)
+
+    def _back_substitute(self, blas: _Blas, xs: np.ndarray) -> None:
+        """``x_k = S_k⁻¹ (c_k - H[k+1, k]ᵀ x_{k+1})`` from the last node, in place of ``xs``.
+
+        ``xs (B, N, n)`` holds the forward-substituted right-hand sides ``c_k``.
+        """
+        r, lead, diagonal = (t.detach().numpy() for t in (self.r, self.sub.lead, self.sub.diagonal))
+        m = lead.shape[-1]
+        lo, over = 1, 1  # LAPACK flags, positional (keywords cost a µs per call)
+        for w in np.flatnonzero(self.ok.numpy()):
+            rk, sk, dk, c = _columns(r[w]), _columns(lead[w]), diagonal[w], xs[w]
+            rest = dk.shape[-1] > 0
             blas.potrs(rk[-1], c[-1], lo, over)
-            for k in range(len(rk) - 2, -1, -1):  # x_k = S_k⁻¹ (c_k - H[k+1, k]ᵀ x_{k+1})
+            for k in range(len(rk) - 2, -1, -1):
                 blas.gemv(-1.0, sk[k], c[k + 1][:m], 1.0, c[k][:m], 0, 1, 0, 1, 0, over)
                 if rest:
                     c[k][m:] -= dk[k] * c[k + 1][m:]
@@ -529,25 +545,41 @@ def _columns(blocks: np.ndarray) -> list[np.ndarray]:
 class _Coupling:
     """``E_k = H[k+1, k] R_k⁻¹`` of one node at a time, in column-major scratch blocks.
 
-    Through the explicit inverse ``R_k⁻¹`` (LAPACK ``trtri``) and products, not a triangular
-    solve with ``n`` right-hand sides: on these blocks OpenBLAS's ``trsm`` is far slower than
-    ``trtri`` and a product together (one thread, AMD EPYC: n = 42, 10.5 µs against 7.2 µs +
-    products; n = 210, 1.63 ms against 0.38 ms + products). The product with ``H[k+1, k]``
-    uses its structure (:class:`SubBlocks`).
+    Up to :data:`TRSM_MAX_N` tangent dimensions by one triangular solve with ``n`` right-hand
+    sides (``trsm``) of the structured ``H[k+1, k]ᵀ`` written into the scratch block; above it
+    by the explicit inverse ``R_k⁻¹`` (``trtri``) and products with the structure
+    (:class:`SubBlocks`). Which is faster depends on the CPU's OpenBLAS kernels (one thread,
+    µs per node, trsm against trtri and products): a 2-core AMD EPYC of 2026-12-25, n = 24:
+    5.2 against 9.6, n = 42: 11.1 against 17.4, n = 78: 34.5 against 53.3, n = 210: 485
+    against 485; the AMD EPYC of 2026-12-17, n = 42: 10.5 against about 11, n = 210: 1,630
+    against about 450 (``runs`` scripts of those days, not kept).
     """
 
     def __init__(self, sub: SubBlocks):
         self.lead, self.diagonal = sub.lead.detach().numpy(), sub.diagonal.detach().numpy()
         self.m, n = self.lead.shape[-1], sub.n
+        self.trsm = n <= TRSM_MAX_N
         self.inv = np.empty((n, n), dtype=self.lead.dtype, order="F")
         self.e = np.empty((n, n), dtype=self.lead.dtype, order="F")
+        # a writable view of the diagonal of e[m:, m:] (ndarray.diagonal is read-only)
+        step = self.e.strides[0] + self.e.strides[1]
+        self.e_diagonal = np.lib.stride_tricks.as_strided(
+            self.e[self.m :, self.m :], shape=(n - self.m,), strides=(step,), writeable=True
+        )
 
     def factor(self, blas: _Blas, w: int, k: int, lower: np.ndarray) -> np.ndarray:
         """The column-major ``E_kᵀ = L⁻¹ H[k+1, k]ᵀ`` of walk ``w`` for ``lower = L = R_kᵀ``.
 
         (LAPACK's view of the row-major ``E_k``, see :class:`_Blas`.) Valid until the next call.
         """
-        inv, e, m = self.inv, self.e, self.m
+        e, m = self.e, self.m
+        if self.trsm:
+            e.fill(0.0)
+            np.copyto(e[:m, :m], self.lead[w, k].T)
+            np.copyto(self.e_diagonal, self.diagonal[w, k])
+            blas.trsm(1.0, lower, e, 0, 1, 0, 0, 1)  # left, lower, no transpose, in place
+            return e
+        inv = self.inv
         np.copyto(inv, lower)  # zeros above the diagonal (potrf's clean)
         blas.trtri(inv, 1, 0, 1)  # L⁻¹, lower, in place
         np.matmul(inv[:, :m], self.lead[w, k].T, out=e[:, :m])
@@ -573,6 +605,8 @@ class _Blas:
         self.potrs = getattr(lapack, p + "potrs")
         self.potri = getattr(lapack, p + "potri")
         self.trtri = getattr(lapack, p + "trtri")
+        self.trsm = getattr(blas, p + "trsm")
+        self.trsv = getattr(blas, p + "trsv")
         self.symm = getattr(blas, p + "symm")
         self.syrk = getattr(blas, p + "syrk")
         self.gemm = getattr(blas, p + "gemm")
@@ -605,10 +639,10 @@ def sequential_cholesky(
 ) -> SequentialFactor:
     """Factor ``H`` by the block Thomas recursion: LAPACK/BLAS calls per node, on the CPU.
 
-    Each node costs ``potrf``, ``E_k`` (:class:`_Coupling`: ``trtri`` and a product with the
-    structured ``H[k+1, k]``) and ``syrk`` through ``scipy.linalg``: on blocks of this size the
-    per-call cost of LAPACK is a third of torch's (see the module docstring), and the recursion
-    is sequential anyway. ``E_k`` lives in one scratch block.
+    Each node costs ``potrf``, ``E_k`` (:class:`_Coupling`: ``trsm``, or ``trtri`` and a
+    product with the structured ``H[k+1, k]``) and ``syrk`` through ``scipy.linalg``: on blocks
+    of this size the per-call cost of LAPACK is a third of torch's (see the module docstring),
+    and the recursion is sequential anyway. ``E_k`` lives in one scratch block.
 
     Args:
         diag: ``(B, N, n, n)`` diagonal blocks ``H[k, k]``, symmetric (only the upper triangle
@@ -622,6 +656,18 @@ def sequential_cholesky(
         The factor.
 
     """
+    return _sequential(diag, sub, overwrite, None)[0]
+
+
+def _sequential(
+    diag: Tensor, sub: Tensor | SubBlocks, overwrite: bool, rhs: Tensor | None
+) -> tuple[SequentialFactor, Tensor | None]:
+    """:func:`sequential_cholesky`; with ``rhs (B, N, n)`` also ``H⁻¹ rhs`` (not masked by ok).
+
+    The forward substitution runs inside the factorization, with the ``E_k`` at hand
+    (``c_{k+1} -= E_k L_k⁻¹ c_k``: one ``trsv`` and one ``gemv`` per node, and no second loop
+    over the nodes); the back substitution follows.
+    """
     sub = SubBlocks.of(sub)
     b, num = _check_shapes(diag, sub)
     if diag.device.type != "cpu":
@@ -630,23 +676,31 @@ def sequential_cholesky(
     sub = SubBlocks(*(t.detach().contiguous() for t in (sub.lead, sub.diagonal)))
     inplace = overwrite and diag.is_contiguous()
     r = diag.detach() if inplace else diag.detach().clone(memory_format=torch.contiguous_format)
+    x = None if rhs is None else rhs.detach().to(diag.dtype).clone(memory_format=torch.contiguous_format)
+    xs = None if x is None else x.numpy()
     coupling = _Coupling(sub)
     ok = np.ones(b, dtype=bool)
     lo, tr, over = 1, 1, 1  # LAPACK flags, positional (keywords cost a µs per call)
     # non-finite input is found on the diagonal below, not by numpy's warnings
     with blas.one_thread(), np.errstate(invalid="ignore", over="ignore"):
         for w, rw in enumerate(r.numpy()):
-            rk = _columns(rw)
+            rk, c = _columns(rw), None if xs is None else xs[w]
             for k in range(num):  # S_k = R_kᵀ R_k, E_k = H[k+1, k] R_k⁻¹, S_k+1 -= E_k E_kᵀ
                 if blas.potrf(rk[k], lo, 1, over)[1] != 0:  # clean=1: zeros below R's diagonal
                     ok[w] = False  # not positive definite: the rest of the walk is not factored
                     break
                 if k + 1 < num:
-                    ek = coupling.factor(blas, w, k, rk[k])
+                    ek = coupling.factor(blas, w, k, rk[k])  # E_kᵀ, column-major
                     blas.syrk(-1.0, ek, 1.0, rk[k + 1], tr, lo, over)
-    # Non-finite input passes potrf unnoticed: as in _cholesky it shows on the diagonal.
-    finite = torch.isfinite(r.diagonal(dim1=-2, dim2=-1).sum((-1, -2)))
-    return SequentialFactor(torch.from_numpy(ok) & finite, r, sub)
+                    if c is not None:  # c_{k+1} -= E_k (L_k⁻¹ c_k)
+                        z = blas.trsv(rk[k], c[k], 1, 0, lo)  # a new vector
+                        blas.gemv(-1.0, ek, z, 1.0, c[k + 1], 0, 1, 0, 1, tr, over)
+        # Non-finite input passes potrf unnoticed: as in _cholesky it shows on the diagonal.
+        finite = torch.isfinite(r.diagonal(dim1=-2, dim2=-1).sum((-1, -2)))
+        factor = SequentialFactor(torch.from_numpy(ok) & finite, r, sub)
+        if xs is not None:
+            factor._back_substitute(blas, xs)
+    return factor, x
 
 
 Method = Literal["cr", "seq"]
@@ -693,6 +747,29 @@ def blocktri_cholesky(
     if method == "cr":
         return cyclic_reduction_cholesky(diag, sub)
     raise ValueError(f"unknown method {method!r}")
+
+
+def blocktri_factor_solve(
+    diag: Tensor, sub: Tensor | SubBlocks, rhs: Tensor, method: Method = "cr", overwrite: bool = False
+) -> tuple[BlockTriFactor, Tensor]:
+    """Factor ``H`` and solve ``H x = rhs``: :func:`blocktri_cholesky`, then ``factor.solve``.
+
+    ``"seq"`` substitutes forward inside its factorization (one loop over the nodes less, see
+    :func:`_sequential`); the result is the same to round-off.
+
+    Args:
+        diag, sub, method, overwrite: see :func:`blocktri_cholesky`.
+        rhs: ``(B, N, n)``.
+
+    Returns:
+        ``(factor, x)``: ``x: (B, N, n)``, zeros for the walks with ``factor.ok`` False.
+
+    """
+    if method != "seq":
+        factor = blocktri_cholesky(diag, sub, method, overwrite)
+        return factor, factor.solve(rhs)
+    factor, x = _sequential(diag, sub, overwrite, rhs)
+    return factor, torch.where(factor.ok[:, None, None], x, torch.zeros_like(x))
 
 
 def blocktri_solve(

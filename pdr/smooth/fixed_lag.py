@@ -45,7 +45,7 @@ from pdr.smooth.api import (
     unobserved_gaps,
     warn_gaps,
 )
-from pdr.smooth.blocktri import sequential_cholesky
+from pdr.smooth.blocktri import blocktri_factor_solve
 from pdr.smooth.config import SmootherConfig
 from pdr.smooth.problem import NodePrior, Problem, build_problem
 from pdr.smooth.solver import Status, levenberg_marquardt
@@ -341,11 +341,11 @@ def marginal_prior(problem: Problem, state: SmootherState) -> NodePrior:
         MarginalizationError: the system is not (numerically) positive definite.
     """
     lin = problem.linearize(state)
-    factor = sequential_cholesky(lin.diag, lin.sub, overwrite=True)
+    factor, x = blocktri_factor_solve(lin.diag, lin.sub, lin.grad, "seq", overwrite=True)
     if not bool(factor.ok[0]):
         raise MarginalizationError("the system of the nodes leaving the window is not "
                                    "positive definite")  # fmt: skip
-    x = factor.solve(lin.grad)[0, -1]
+    x = x[0, -1]
     r = factor.r[0, -1].clone()
     last = problem.nodes - 1
     return NodePrior(mean=_nodes(state, slice(last, last + 1)), r=r, e=r @ x)

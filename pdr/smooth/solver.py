@@ -56,7 +56,7 @@ from enum import IntEnum
 
 import torch
 
-from pdr.smooth.blocktri import BlockTriFactor, Method, blocktri_cholesky, choose_method
+from pdr.smooth.blocktri import BlockTriFactor, Method, blocktri_factor_solve, choose_method
 from pdr.smooth.config import SolverOptions
 from pdr.smooth.device import sync
 from pdr.smooth.problem import Linearization, Problem
@@ -335,8 +335,7 @@ def _damped_step(
     diagonal = lin.diag.diagonal(dim1=-2, dim2=-1)
     undamped = None if overwrite else diagonal.clone()
     diagonal.add_(lam[:, None, None] * d)
-    factor = blocktri_cholesky(lin.diag, lin.sub, method, overwrite=overwrite)
-    delta = factor.solve(-lin.grad)
+    factor, delta = blocktri_factor_solve(lin.diag, lin.sub, -lin.grad, method, overwrite)
     if undamped is not None:
         diagonal.copy_(undamped)
     return factor, delta

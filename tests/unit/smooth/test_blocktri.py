@@ -2,9 +2,11 @@ import pytest
 import torch
 
 from pdr.errors import ConfigError
+from pdr.smooth import blocktri
 from pdr.smooth.blocktri import (
     SubBlocks,
     blocktri_cholesky,
+    blocktri_factor_solve,
     blocktri_inverse_diag,
     blocktri_solve,
     choose_method,
@@ -239,3 +241,28 @@ def test_structured_sub_blocks_of_the_wrong_shape_raise(method):
     diag, sub, _ = structured_blocktri(2, 5, 3, 2)
     with pytest.raises(ValueError, match="do not match"):
         blocktri_cholesky(diag, SubBlocks(sub.lead, sub.diagonal[..., :1]), method)
+
+
+@pytest.mark.parametrize("coupling", ["trsm", "trtri"])
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("method", METHODS)
+def test_factor_solve_equals_the_dense_solve_on_both_coupling_paths(
+    method, dtype, coupling, monkeypatch
+):
+    """The fused factor-and-solve (seq: forward substitution inside the factorization) and the
+    two ways of forming E_k (trsm up to TRSM_MAX_N, trtri and products above it) solve H x = g;
+    a walk that is not positive definite gives zeros, the factor solves other right-hand sides.
+    """
+    monkeypatch.setattr(blocktri, "TRSM_MAX_N", 64 if coupling == "trsm" else 0)
+    diag, sub, rhs = structured_blocktri(3, 11, 4, 3, seed=5)
+    diag, sub = diag.to(dtype), SubBlocks(sub.lead.to(dtype), sub.diagonal.to(dtype))
+    rhs = rhs.to(dtype)
+    diag[2, 6] = -torch.eye(7, dtype=dtype)  # indefinite
+    h = dense(diag.double(), sub.dense().double())
+    ref = torch.linalg.solve(h[:2], rhs[:2].double().reshape(2, -1)).reshape(2, 11, 7)
+    factor, x = blocktri_factor_solve(diag.clone(), sub, rhs, method, overwrite=True)
+    assert factor.ok.tolist() == [True, True, False]
+    assert x.dtype == dtype and (x[2] == 0).all()
+    assert rel_err(x[:2], ref) < TOL[dtype]
+    again = factor.solve(2.0 * rhs)
+    assert rel_err(again[:2], 2.0 * ref) < TOL[dtype]
