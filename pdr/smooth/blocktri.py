@@ -676,8 +676,10 @@ def _sequential(
     sub = SubBlocks(*(t.detach().contiguous() for t in (sub.lead, sub.diagonal)))
     inplace = overwrite and diag.is_contiguous()
     r = diag.detach() if inplace else diag.detach().clone(memory_format=torch.contiguous_format)
-    x = None if rhs is None else rhs.detach().to(diag.dtype).clone(memory_format=torch.contiguous_format)
-    xs = None if x is None else x.numpy()
+    x, xs = None, None
+    if rhs is not None:
+        x = rhs.detach().to(diag.dtype).clone(memory_format=torch.contiguous_format)
+        xs = x.numpy()
     coupling = _Coupling(sub)
     ok = np.ones(b, dtype=bool)
     lo, tr, over = 1, 1, 1  # LAPACK flags, positional (keywords cost a µs per call)
@@ -750,7 +752,11 @@ def blocktri_cholesky(
 
 
 def blocktri_factor_solve(
-    diag: Tensor, sub: Tensor | SubBlocks, rhs: Tensor, method: Method = "cr", overwrite: bool = False
+    diag: Tensor,
+    sub: Tensor | SubBlocks,
+    rhs: Tensor,
+    method: Method = "cr",
+    overwrite: bool = False,
 ) -> tuple[BlockTriFactor, Tensor]:
     """Factor ``H`` and solve ``H x = rhs``: :func:`blocktri_cholesky`, then ``factor.solve``.
 
@@ -758,8 +764,11 @@ def blocktri_factor_solve(
     :func:`_sequential`); the result is the same to round-off.
 
     Args:
-        diag, sub, method, overwrite: see :func:`blocktri_cholesky`.
+        diag: ``(B, N, n, n)`` diagonal blocks (see :func:`blocktri_cholesky`).
+        sub: the sub-diagonal blocks ``H[k+1, k]`` or :class:`SubBlocks`.
         rhs: ``(B, N, n)``.
+        method: ``"cr"`` or ``"seq"``.
+        overwrite: see :func:`blocktri_cholesky`.
 
     Returns:
         ``(factor, x)``: ``x: (B, N, n)``, zeros for the walks with ``factor.ok`` False.

@@ -145,14 +145,18 @@ def accelerometer_jacobian(
     """
     u = quat_rotate_inverse(q_lb, a_l - g_l)
     r = (y - (_matvec(r_sb, u + _lever(omega_b, alpha_b, p_b)) + b_a)) / sigma
-    omega_b, p_b = torch.broadcast_tensors(omega_b, p_b)
-    d_omega = (
-        _eye(p_b, (omega_b * p_b).sum(-1))
-        + omega_b[..., :, None] * p_b[..., None, :]
-        - 2.0 * p_b[..., :, None] * omega_b[..., None, :]
-    )
-    d_f = torch.cat((quat_to_matrix(q_lb).mT, skew(u), d_omega, -skew(p_b)), -1)
-    return r, torch.cat((r_sb @ d_f, _eye(r)), -1) / -sigma
+    d_omega = omega_b[..., :, None] * p_b[..., None, :]
+    d_omega -= 2.0 * p_b[..., :, None] * omega_b[..., None, :]
+    d_omega.diagonal(dim1=-2, dim2=-1).add_((omega_b * p_b).sum(-1, keepdim=True))
+    # the blocks of -[R_SB ∂f_B, I] / σ, each product broadcast over the node's sensors
+    s = -1.0 / sigma
+    jac = r.new_empty(*r.shape, 15)
+    jac[..., 0:3] = r_sb @ (s * quat_to_matrix(q_lb).mT)
+    jac[..., 3:6] = r_sb @ (s * skew(u))
+    jac[..., 6:9] = r_sb @ (s * d_omega)
+    jac[..., 9:12] = r_sb @ (-s * skew(p_b))
+    jac[..., 12:] = _eye(r, s)
+    return r, jac
 
 
 def bias_walk(b0: Tensor, b1: Tensor, dt: Tensor, density: float) -> Tensor:

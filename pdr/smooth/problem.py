@@ -124,6 +124,10 @@ class Factor:
             the residual ``fn`` gives and its Jacobian in the tangent perturbations of
             ``variables`` (3 columns each, in order); None: autograd (the reference, which
             :func:`check_jacobians` compares it with).
+        grouped: a per-sensor factor whose ``fn`` and ``jacobian`` broadcast over the sensors:
+            the problem passes them a node's variables once, ``(M/K, 1, d)``, its own variables
+            and data as ``(M/K, K, ...)``, and they return ``(M/K, K, R)`` (``(M/K, K, R, D)``)
+            instead of K copies of every node's variables in rows.
     """
 
     name: str
@@ -136,6 +140,7 @@ class Factor:
     linear: bool = False
     robust: bool = False
     jacobian: Callable[..., tuple[Tensor, Tensor]] | None = None
+    grouped: bool = False
 
 
 @dataclass(frozen=True)
@@ -323,17 +328,37 @@ class Problem:
                       slice(w * per_walk + lo * s, w * per_walk + min(lo + step, m) * s))
                 for w in range(b) for lo in range(0, m, step)]  # fmt: skip
 
-    def _values(self, f: Factor, state: SmootherState, part: _Part | None = None) -> list[Tensor]:
-        """Variables of ``f`` as ``(M, d)`` rows (of ``part``; None: every row)."""
+    def _values(
+        self, f: Factor, state: SmootherState, part: _Part | None = None, grouped: bool = False
+    ) -> list[Tensor]:
+        """Variables of ``f`` as ``(M, d)`` rows (of ``part``; None: every row).
+
+        ``grouped`` (a per-sensor factor): a node's variables as ``(M/K, 1, d)``, the sensors'
+        own as ``(M/K, K, d)`` (:attr:`Factor.grouped`).
+        """
         walks, nodes = (part.walks, part.nodes) if part else (slice(None), slice(0, None))
         stop = self._span_nodes(f) if nodes.stop is None else nodes.stop
         out = []
         for ref in f.variables:
             v = state.variable(ref.name)[walks, ref.offset + nodes.start : ref.offset + stop]
-            if f.per_sensor and ref.name not in SENSOR_VARIABLES:
+            own = ref.name in SENSOR_VARIABLES
+            if grouped:
+                out.append(v.reshape(-1, self.n_sensors if own else 1, v.shape[-1]))
+                continue
+            if f.per_sensor and not own:
                 v = v[:, :, None].expand(-1, -1, self.n_sensors, -1)
             out.append(v.reshape(-1, v.shape[-1]))
         return out
+
+    def _data(self, f: Factor, part: _Part | None, grouped: bool) -> list[Tensor]:
+        """``f``'s data rows (of ``part``), ``(M/K, K, ...)`` where ``grouped``."""
+        data = f.data if part is None else [x[part.rows] for x in f.data]
+        if grouped:
+            return [x.reshape(-1, self.n_sensors, *x.shape[1:]) for x in data]
+        return list(data)
+
+    def _grouped(self, f: Factor) -> bool:
+        return f.grouped and f.per_sensor
 
     def _loss(self, f: Factor, r: Tensor, weight: Tensor) -> tuple[Tensor, Tensor]:
         """``(ρ, ρ')`` per block of ``f``'s rows ``r`` with weights ``weight`` (ρ = ‖W r‖²)."""
@@ -367,8 +392,9 @@ class Problem:
 
     def _residual(self, f: Factor, state: SmootherState, part: _Part | None = None) -> Tensor:
         """Residual rows ``(M, R)`` of ``f`` (of ``part``; None: every row)."""
-        data = f.data if part is None else [x[part.rows] for x in f.data]
-        return f.fn(*self._values(f, state, part), *data)
+        grouped = self._grouped(f)
+        r = f.fn(*self._values(f, state, part, grouped), *self._data(f, part, grouped))
+        return r.reshape(-1, r.shape[-1])
 
     def cost(self, state: SmootherState) -> Tensor:
         """``(B,)`` float64 cost ½ Σ ρ(‖r‖²) per walk (non-finite where a residual is)."""
@@ -396,8 +422,12 @@ class Problem:
         if cached is not None:
             jac = cached.blocks() if isinstance(cached, _ScaledIdentities) else cached
             return self._residual(f, state, part), jac
-        values, data = self._values(f, state, part), [x[part.rows] for x in f.data]
-        r, jac = _rows_jacobian(f, values, data, analytic=True)
+        if self._grouped(f) and f.jacobian is not None:
+            r, jac = f.jacobian(*self._values(f, state, part, True), *self._data(f, part, True))
+            r, jac = r.reshape(-1, r.shape[-1]), jac.reshape(-1, *jac.shape[-2:])
+        else:
+            values, data = self._values(f, state, part), self._data(f, part, False)
+            r, jac = _rows_jacobian(f, values, data, analytic=True)
         if f.linear:
             self._jac_cache[key] = _ScaledIdentities.of(jac) or jac
         return r, jac
@@ -772,6 +802,7 @@ def build_problem(
             per_sensor=True,
             linear=True,
             robust=robust_sensors,
+            grouped=True,
         ),
         Factor(
             name="accelerometer",
@@ -783,6 +814,7 @@ def build_problem(
             span="node",
             per_sensor=True,
             robust=robust_sensors,
+            grouped=True,
         ),
         bias_walk("gyro_bias_walk", "b_g", cfg_s.density_bias_gyr),
         bias_walk("acc_bias_walk", "b_a", cfg_s.density_bias_acc),
@@ -984,7 +1016,8 @@ def check_jacobians(
     Jacobian is computed afresh (a linear factor's cached one is neither read nor filled); row
     weights do not enter. ``linear=True`` claims a constant Jacobian, which one state cannot
     show: check such a factor at two states. A factor with an analytic ``jacobian`` has both
-    its Jacobians checked (and its residual against ``fn``'s). In a per-sensor factor, the
+    its Jacobians checked (and its residual against ``fn``'s), a grouped one also as the problem
+    evaluates it (broadcast over the sensors, :class:`Factor`). In a per-sensor factor, the
     entries off the diagonal of a sensor's own blocks count as errors (the assembly takes them
     as 0, :class:`Factor`).
 
@@ -1039,6 +1072,13 @@ def check_jacobians(
             r_a, jac_a = _rows_jacobian(f, values, list(f.data), analytic=True)
             jacs.append(jac_a)
             errors.append(r_a - r)
+        if target._grouped(f):  # as the problem evaluates it, broadcast over the sensors
+            args = target._values(f, state, grouped=True) + target._data(f, None, True)
+            errors.append(f.fn(*args).reshape(r.shape) - r)
+            if f.jacobian is not None:
+                r_g, jac_g = f.jacobian(*args)
+                jacs.append(jac_g.reshape(jac.shape))
+                errors.append(r_g.reshape(r.shape) - r)
         for j in jacs:
             errors.append(j - fd)
             for run in own:  # the assembly takes these entries as 0
