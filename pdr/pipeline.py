@@ -13,7 +13,6 @@ scheduler (:mod:`pdr.scaleout`, which batches the middle stage):
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +22,7 @@ import torch
 
 from pdr.config import to_dict
 from pdr.data.atomic import write_text_atomic, write_unit
+from pdr.data.io import json_text
 from pdr.data.results import read_stance, write_trajectory
 from pdr.data.walk import Walk
 from pdr.detect.registry import detect_stance, is_learned, stance_mask
@@ -107,7 +107,7 @@ def smoother_report(
 
 
 def _json_writer(obj: dict) -> Callable[[Path], None]:
-    return lambda path: write_text_atomic(path, json.dumps(obj, indent=1) + "\n")
+    return lambda path: write_text_atomic(path, json_text(obj, path.name))
 
 
 def write_result_unit(
