@@ -295,8 +295,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.seconds > 1.0:
         ap.error(f"--seconds must be > 1 (the first second warms up), got {args.seconds:g}")
     if 0.0 < args.memory_minutes < 1.0:
-        ap.error(f"--memory-minutes must be 0 (no memory runs) or >= 1, got "
-                 f"{args.memory_minutes:g}")
+        ap.error(
+            f"--memory-minutes must be 0 (no memory runs) or >= 1, got {args.memory_minutes:g}"
+        )
     started = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     cpu = next((ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text()
                 .splitlines() if ln.startswith("model name")), "?")  # fmt: skip

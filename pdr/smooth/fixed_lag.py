@@ -115,8 +115,13 @@ class FixedLagSmoother:
         self.state: SmootherState | None = None  # of the window's nodes
         self.prior: NodePrior | None = None
         self.q_ref: Tensor | None = None  # roll/pitch reference of the walk's first node
-        counts = ("iterations", "max_iterations_updates", "failed_updates", "final_samples",
-                  "deferred_marginalizations")
+        counts = (
+            "iterations",
+            "max_iterations_updates",
+            "failed_updates",
+            "final_samples",
+            "deferred_marginalizations",
+        )
         self._summary = OnlineSummary(details={**dict.fromkeys(counts, 0), "unobserved_gaps": []})
         self._last_t = -np.inf
         self._measured = np.zeros(k, dtype=bool)  # sensors with a reading so far
