@@ -440,13 +440,13 @@ class SequentialFactor(BlockTriFactor):
         """Forward and back substitution in place of the right-hand sides ``xs (B, N, n)``."""
         r, lead, diagonal = (t.detach().numpy() for t in (self.r, self.sub.lead, self.sub.diagonal))
         m = lead.shape[-1]
-        lo, tr = 1, 1  # LAPACK flags, positional (keywords cost a µs per call)
+        lo, tr, over = 1, 1, 1  # LAPACK flags, positional (keywords cost a µs per call)
         for w in np.flatnonzero(self.ok.numpy()):
             rk, sk, dk, c = _columns(r[w]), _columns(lead[w]), diagonal[w], xs[w]
             rest = dk.shape[-1] > 0
             for k in range(len(rk) - 1):  # c_{k+1} -= H[k+1, k] S_k⁻¹ c_k
                 z = blas.potrs(rk[k], c[k], lo)[0]  # a new vector
-                blas.gemv(-1.0, sk[k], z[:m], 1.0, c[k + 1][:m], 0, 1, 0, 1, tr, 1)
+                blas.gemv(-1.0, sk[k], z[:m], 1.0, c[k + 1][:m], 0, 1, 0, 1, tr, over)
                 if rest:
                     c[k + 1][m:] -= dk[k] * z[m:]
         self._back_substitute(blas, xs)
@@ -549,10 +549,10 @@ class _Coupling:
     sides (``trsm``) of the structured ``H[k+1, k]ᵀ`` written into the scratch block; above it
     by the explicit inverse ``R_k⁻¹`` (``trtri``) and products with the structure
     (:class:`SubBlocks`). Which is faster depends on the CPU's OpenBLAS kernels (one thread,
-    µs per node, trsm against trtri and products): a 2-core AMD EPYC of 2026-12-25, n = 24:
+    µs): on a 2-core AMD EPYC of 2026-12-25, E_k by trsm against trtri and products, n = 24:
     5.2 against 9.6, n = 42: 11.1 against 17.4, n = 78: 34.5 against 53.3, n = 210: 485
-    against 485; the AMD EPYC of 2026-12-17, n = 42: 10.5 against about 11, n = 210: 1,630
-    against about 450 (``runs`` scripts of those days, not kept).
+    against 485; on the AMD EPYC of 2026-12-17, single calls of trsm, trtri and a dense
+    product, n = 42: 10.5, 7.2 and 2.9, n = 210: 1,630, 380 and 450 (docs/performance.md).
     """
 
     def __init__(self, sub: SubBlocks):
