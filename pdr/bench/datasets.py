@@ -1,8 +1,11 @@
 """Evaluation on the public real datasets: the smoother and the EKF against the sources' results.
 
 Run it as ``python -m pdr.bench.datasets pyshoe|koroglu [--config FILE]
-[--walks train|val|inner|all] [--rate HZ] [--detector D] [--soft] [--json OUT]``. It prints one
-row per walk and the medians, and writes the same as JSON.
+[--walks train|val|inner|all] [--rate HZ] [--detector D] [--soft] [--ekf NAME=VALUE ...]
+[--estimators smoother,ekf] [--json OUT]``. It prints one row per walk and the medians, and
+writes the same as JSON. ``--ekf`` sets an EKF setting other than its default
+(:class:`pdr.ekf.EkfConfig`, e.g. ``--ekf gyr_noise=6.2e-4``); ``--estimators ekf`` runs the
+filter alone (seconds for a whole dataset).
 
 * ``pyshoe``: the 38 VICON walks of ``shared/data/pyshoe_vicon`` (single LORD MicroStrain IMU on
   a shoe, 200 Hz, dense VICON positions), with the stance labels that come with them (pyshoe's
@@ -33,7 +36,7 @@ the medians; ``python -m training downstream`` (``training/downstream.py``) uses
 JSON (schema ``"pdr-datasets/1"``)::
 
     {"schema": "pdr-datasets/1", "dataset": str, "walks": str, "config": str | null,
-     "detector": str | null, "rate_hz": float | null, "soft": bool,
+     "ekf": {name: str}, "detector": str | null, "rate_hz": float | null, "soft": bool,
      "rows": [{"walk": str, "duration_s": float, "stance_frac": float,
         "smoother_m": float | null, "ekf_m": float | null, "source_m": float | null,
         "metric": "armse_2d_m" | "ate_rmse_2d_m", "iterations": int | null, "status": str,
@@ -44,6 +47,7 @@ JSON (schema ``"pdr-datasets/1"``)::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import time
@@ -69,6 +73,7 @@ from pdr.detect.scores import (
     PYSHOE_WALKS,
     stride_recall,
 )
+from pdr.ekf import EkfConfig
 from pdr.ekf import run_ekf as ekf_batch
 from pdr.errors import PdrError
 from pdr.metrics import evaluate
@@ -196,12 +201,17 @@ def run_smoother(
 
 
 def run_ekf(
-    walks: Sequence[Walk], stances: Sequence[np.ndarray], metric: str, soft: bool = False
+    walks: Sequence[Walk],
+    stances: Sequence[np.ndarray],
+    metric: str,
+    soft: bool = False,
+    config: EkfConfig | None = None,
 ) -> list[float | None]:
-    """The EKF's error on every walk (:func:`pdr.ekf.run_ekf`, default settings; None: diverged).
+    """The EKF's error on every walk (:func:`pdr.ekf.run_ekf`; None: diverged).
 
     The walks (one geometry) are filtered at once, batched by gravity (one value per call).
-    With ``soft`` the stances are weights in [0, 1].
+    With ``soft`` the stances are weights in [0, 1]. ``config``: the EKF's settings (None: the
+    defaults of :class:`~pdr.ekf.EkfConfig`).
     """
     out: list[float | None] = [None] * len(walks)
     gravities = [w.gravity() for w in walks]
@@ -211,7 +221,7 @@ def run_ekf(
         weights = np.zeros(tuple(batch.t.shape), dtype=np.float64 if soft else bool)
         for b, i in enumerate(idx):
             weights[b, : walks[i].n_samples] = stances[i]
-        res = ekf_batch(batch, torch.from_numpy(weights), gravity=g, soft=soft)
+        res = ekf_batch(batch, torch.from_numpy(weights), gravity=g, config=config, soft=soft)
         for b, i in enumerate(idx):
             w, n = walks[i], walks[i].n_samples
             traj = Trajectory(
@@ -238,6 +248,8 @@ def evaluate_dataset(
     names: Sequence[str] | None = None,
     rate_hz: float | None = None,
     soft: bool = False,
+    ekf_config: EkfConfig | None = None,
+    estimators: Sequence[str] = ("smoother", "ekf"),
 ) -> dict:
     """Smoother, EKF and source on a dataset's walks (the JSON of the module docstring).
 
@@ -255,7 +267,12 @@ def evaluate_dataset(
             estimators' pseudo-measurements by the learned detector's
             probability (EKF: noise ``R / p``; smoother: residuals × √p) instead of its mask;
             ``stance_frac`` and the stride recall use the mask at the threshold.
+        ekf_config: the EKF's settings (None: the defaults).
+        estimators: which of ``smoother`` and ``ekf`` to run (the other's errors are None).
     """
+    unknown = set(estimators) - {"smoother", "ekf"}
+    if unknown:
+        raise ValueError(f"unknown estimators {sorted(unknown)}: smoother, ekf")
     if dataset == "koroglu" and detector is None:
         detector = "learned"
     names = list(names) if names is not None else walk_names(dataset, walks, root)
@@ -266,8 +283,13 @@ def evaluate_dataset(
     soft = soft or bool(cfg.stance.learned_soft and detector and is_learned(detector))
     masks, stances = walk_stances(ws, detector, cfg.stance.learned_threshold, soft)
     metric = METRIC[dataset]
-    sm = run_smoother(ws, stances, cfg, metric, batch_size, soft)
-    ek = run_ekf(ws, stances, metric, soft)
+    sm = (
+        run_smoother(ws, stances, cfg, metric, batch_size, soft)
+        if "smoother" in estimators
+        else [{"smoother_m": None, "iterations": None, "status": "not run"} for _ in ws]
+    )
+    ek = (run_ekf(ws, stances, metric, soft, ekf_config) if "ekf" in estimators
+          else [None] * len(ws))  # fmt: skip
     rows = []
     for name, w, s, r, e in zip(names, ws, masks, sm, ek, strict=True):
         src = w.meta.get("source_best_error_m")
@@ -321,6 +343,31 @@ def format_table(result: dict) -> str:
     return "\n".join(lines)
 
 
+def ekf_settings(items: Sequence[str]) -> EkfConfig:
+    """:class:`~pdr.ekf.EkfConfig` with ``NAME=VALUE`` items in place of its defaults.
+
+    Raises:
+        ValueError: an item that is not ``NAME=VALUE``, an unknown name, or a bad value.
+    """
+    fields = {f.name: f for f in dataclasses.fields(EkfConfig)}
+    values: dict = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or name not in fields:
+            raise ValueError(f"--ekf {item!r}: NAME=VALUE with NAME one of {', '.join(fields)}")
+        default = getattr(EkfConfig(), name)
+        if isinstance(default, bool):
+            if text.lower() not in ("true", "false"):
+                raise ValueError(f"--ekf {item!r}: true or false")
+            values[name] = text.lower() == "true"
+        else:
+            try:
+                values[name] = float(text)
+            except ValueError:
+                raise ValueError(f"--ekf {item!r}: not a number") from None
+    return EkfConfig(**values)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line: see the module docstring."""
     ap = argparse.ArgumentParser(prog="python -m pdr.bench.datasets", description=__doc__)
@@ -335,12 +382,31 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="weight the pseudo-measurements by the learned detector's probability",
     )
+    ap.add_argument(
+        "--ekf",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="an EKF setting other than its default (pdr.ekf.EkfConfig), e.g. gyr_noise=6.2e-4",
+    )
+    ap.add_argument(
+        "--estimators", default="smoother,ekf", help="comma-separated: smoother, ekf (default both)"
+    )
     ap.add_argument("--json", type=Path, help="write the result here")
     args = ap.parse_args(argv)
     cfg = load_config(SmootherConfig, args.config)
+    try:
+        ekf = ekf_settings(args.ekf)
+    except ValueError as e:
+        ap.error(str(e))
+    estimators = [x.strip() for x in args.estimators.split(",") if x.strip()]
+    if not estimators or set(estimators) - {"smoother", "ekf"}:
+        ap.error(f"--estimators: smoother and/or ekf, not {args.estimators!r}")
     result = evaluate_dataset(args.dataset, args.walks, cfg, args.detector, args.batch_size,
-                              rate_hz=args.rate, soft=args.soft)  # fmt: skip
+                              rate_hz=args.rate, soft=args.soft, ekf_config=ekf,
+                              estimators=estimators)  # fmt: skip
     result["config"] = None if args.config is None else str(args.config)
+    result["ekf"] = dict(item.split("=", 1) for item in args.ekf)
     print(format_table(result))
     if args.json is not None:
         write_text_atomic(args.json, json.dumps(result, indent=1) + "\n")

@@ -75,11 +75,13 @@ class EkfConfig:
     """Noise model and options of the ZUPT-aided EKF (SI units).
 
     Defaults: the MPU-9250 datasheet densities (2.9e-3 m/s²/√Hz, 1.7e-4 rad/s/√Hz) inflated
-    ~12× and ~4× for the model errors of a foot in motion (impacts, vibration, scale factors,
-    sampling jitter): at 200 Hz they equal pyshoe's per-sample σ of 0.5 m/s² and 0.5 °/s. ZUPT
-    σ 0.01 m/s as in pyshoe. Small bias priors (0.002 rad/s, 0.05 m/s²) and walks: on the
-    pyshoe VICON walks (15–100 s) wider ones let the weakly observable gyro bias absorb model
-    errors (median 2-D ARMSE 0.057 m at 0.002 rad/s, 0.059 m at 0.005). ZARU is off by default:
+    ~12× and ~15× for the model errors of a foot in motion (impacts, vibration, scale factors,
+    sampling jitter): at 200 Hz 0.5 m/s² (pyshoe's per-sample σ) and 2.0 °/s (pyshoe: 0.5 °/s;
+    4× that was better on the 30 pyshoe training walks with the per-trial labels and with the
+    learned detector's stance, docs/tuning.md). ZUPT σ 0.01 m/s as in pyshoe. Small bias
+    priors (0.002 rad/s, 0.05 m/s²) and walks: on the pyshoe VICON walks (15–100 s) wider ones
+    let the weakly observable gyro bias absorb model errors (median 2-D ARMSE 0.057 m at 0.002
+    rad/s, 0.059 m at 0.005, with the gyro noise before 2026-12-25). ZARU is off by default:
     stance labels of real walks include the foot's roll-over, which ZARU would turn into bias.
 
     Attributes:
@@ -107,7 +109,7 @@ class EkfConfig:
     """
 
     acc_noise: float = 0.035
-    gyr_noise: float = 6.2e-4
+    gyr_noise: float = 2.5e-3
     acc_bias_walk: float = 1e-4
     gyr_bias_walk: float = 1e-5
     zupt_std: float = 0.01
