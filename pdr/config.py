@@ -144,6 +144,27 @@ def from_dict(cls: type[C], data: dict[str, Any], where: str = "config") -> C:
         raise ConfigError(f"{where}: {e}") from None
 
 
+def from_overrides(cls: type[C], items: list[str], where: str) -> C:
+    """``cls``'s defaults with ``NAME=VALUE`` items (its top-level fields) in their place.
+
+    Each VALUE is read as a YAML scalar, as in a config file (``1e-8``, ``true``), and checked as
+    :func:`from_dict` checks it; ``where`` (e.g. the command-line option) is named in errors.
+
+    Raises:
+        ConfigError: an item that is not ``NAME=VALUE``, or what :func:`from_dict` raises.
+    """
+    data: dict[str, Any] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or not name:
+            raise ConfigError(f"{where}: {item!r} is not NAME=VALUE")
+        try:
+            data[name] = yaml.load(text, Loader=_Loader)
+        except yaml.YAMLError:
+            raise ConfigError(f"{where}: {item!r}: {text!r} is not a YAML value") from None
+    return from_dict(cls, data, where)
+
+
 def to_dict(cfg: Any) -> dict[str, Any]:
     """The plain-dict (YAML-ready) form of a config dataclass."""
     return dataclasses.asdict(cfg)

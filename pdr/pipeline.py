@@ -106,8 +106,13 @@ def smoother_report(
     }  # fmt: skip
 
 
-def _json_writer(obj: dict) -> Callable[[Path], None]:
-    return lambda path: write_text_atomic(path, json_text(obj, path.name))
+def _json_writer(obj: dict, name: str) -> Callable[[Path], None]:
+    """A writer of ``obj`` as the JSON file ``name``.
+
+    The text is made now: a value JSON cannot hold stops the unit before any file is written.
+    """
+    text = json_text(obj, name)
+    return lambda path: write_text_atomic(path, text)
 
 
 def write_result_unit(
@@ -115,8 +120,8 @@ def write_result_unit(
 ) -> None:
     """Write ``trajectory.csv``, ``report.json`` (and the ``extra`` JSON files) as one unit."""
     writers = {"trajectory.csv": lambda path: write_trajectory(path, trajectory),
-               "report.json": _json_writer(report)}  # fmt: skip
-    writers.update({name: _json_writer(obj) for name, obj in (extra or {}).items()})
+               "report.json": _json_writer(report, "report.json")}  # fmt: skip
+    writers.update({name: _json_writer(obj, name) for name, obj in (extra or {}).items()})
     write_unit(out, writers)
 
 

@@ -36,7 +36,8 @@ the medians; ``python -m training downstream`` (``training/downstream.py``) uses
 JSON (schema ``"pdr-datasets/1"``)::
 
     {"schema": "pdr-datasets/1", "dataset": str, "walks": str, "config": str | null,
-     "ekf": {name: str}, "detector": str | null, "rate_hz": float | null, "soft": bool,
+     "ekf": {name: value} (every EKF setting), "detector": str | null,
+     "rate_hz": float | null, "soft": bool,
      "rows": [{"walk": str, "duration_s": float, "stance_frac": float,
         "smoother_m": float | null, "ekf_m": float | null, "source_m": float | null,
         "metric": "armse_2d_m" | "ate_rmse_2d_m", "iterations": int | null, "status": str,
@@ -48,7 +49,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import time
 import warnings
@@ -59,9 +59,9 @@ import numpy as np
 import pandas as pd
 import torch
 
-from pdr.config import load_config
+from pdr.config import from_overrides, load_config
 from pdr.data.atomic import write_text_atomic
-from pdr.data.io import read_walk
+from pdr.data.io import json_text, read_walk
 from pdr.data.resample import resample
 from pdr.data.trajectory import Trajectory
 from pdr.data.walk import Walk, to_batch
@@ -75,7 +75,7 @@ from pdr.detect.scores import (
 )
 from pdr.ekf import EkfConfig
 from pdr.ekf import run_ekf as ekf_batch
-from pdr.errors import PdrError
+from pdr.errors import ConfigError, PdrError
 from pdr.metrics import evaluate
 from pdr.resources import shared_data_root
 from pdr.smooth.api import smooth
@@ -84,6 +84,8 @@ from pdr.smooth.config import SmootherConfig
 #: Metric of each dataset (a key of :func:`pdr.metrics.evaluate`'s dict).
 METRIC = {"pyshoe": "armse_2d_m", "koroglu": "ate_rmse_2d_m"}
 _DIRS = {"pyshoe": "pyshoe_vicon", "koroglu": "koroglu_gx5_raw"}
+#: The estimators the harness runs (``estimators`` of :func:`evaluate_dataset`).
+ESTIMATORS = ("smoother", "ekf")
 
 
 def dataset_dir(dataset: str, root: Path | None = None) -> Path:
@@ -249,7 +251,7 @@ def evaluate_dataset(
     rate_hz: float | None = None,
     soft: bool = False,
     ekf_config: EkfConfig | None = None,
-    estimators: Sequence[str] = ("smoother", "ekf"),
+    estimators: Sequence[str] = ESTIMATORS,
 ) -> dict:
     """Smoother, EKF and source on a dataset's walks (the JSON of the module docstring).
 
@@ -270,9 +272,9 @@ def evaluate_dataset(
         ekf_config: the EKF's settings (None: the defaults).
         estimators: which of ``smoother`` and ``ekf`` to run (the other's errors are None).
     """
-    unknown = set(estimators) - {"smoother", "ekf"}
+    unknown = set(estimators) - set(ESTIMATORS)
     if unknown:
-        raise ValueError(f"unknown estimators {sorted(unknown)}: smoother, ekf")
+        raise ValueError(f"unknown estimators {sorted(unknown)}: {', '.join(ESTIMATORS)}")
     if dataset == "koroglu" and detector is None:
         detector = "learned"
     names = list(names) if names is not None else walk_names(dataset, walks, root)
@@ -343,31 +345,6 @@ def format_table(result: dict) -> str:
     return "\n".join(lines)
 
 
-def ekf_settings(items: Sequence[str]) -> EkfConfig:
-    """:class:`~pdr.ekf.EkfConfig` with ``NAME=VALUE`` items in place of its defaults.
-
-    Raises:
-        ValueError: an item that is not ``NAME=VALUE``, an unknown name, or a bad value.
-    """
-    fields = {f.name: f for f in dataclasses.fields(EkfConfig)}
-    values: dict = {}
-    for item in items:
-        name, sep, text = item.partition("=")
-        if not sep or name not in fields:
-            raise ValueError(f"--ekf {item!r}: NAME=VALUE with NAME one of {', '.join(fields)}")
-        default = getattr(EkfConfig(), name)
-        if isinstance(default, bool):
-            if text.lower() not in ("true", "false"):
-                raise ValueError(f"--ekf {item!r}: true or false")
-            values[name] = text.lower() == "true"
-        else:
-            try:
-                values[name] = float(text)
-            except ValueError:
-                raise ValueError(f"--ekf {item!r}: not a number") from None
-    return EkfConfig(**values)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line: see the module docstring."""
     ap = argparse.ArgumentParser(prog="python -m pdr.bench.datasets", description=__doc__)
@@ -396,20 +373,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     cfg = load_config(SmootherConfig, args.config)
     try:
-        ekf = ekf_settings(args.ekf)
-    except ValueError as e:
+        ekf = from_overrides(EkfConfig, args.ekf, "--ekf")
+    except ConfigError as e:
         ap.error(str(e))
     estimators = [x.strip() for x in args.estimators.split(",") if x.strip()]
-    if not estimators or set(estimators) - {"smoother", "ekf"}:
-        ap.error(f"--estimators: smoother and/or ekf, not {args.estimators!r}")
+    if not estimators or set(estimators) - set(ESTIMATORS):
+        ap.error(f"--estimators: {' and/or '.join(ESTIMATORS)}, not {args.estimators!r}")
     result = evaluate_dataset(args.dataset, args.walks, cfg, args.detector, args.batch_size,
                               rate_hz=args.rate, soft=args.soft, ekf_config=ekf,
                               estimators=estimators)  # fmt: skip
     result["config"] = None if args.config is None else str(args.config)
-    result["ekf"] = dict(item.split("=", 1) for item in args.ekf)
+    result["ekf"] = dataclasses.asdict(ekf)
     print(format_table(result))
     if args.json is not None:
-        write_text_atomic(args.json, json.dumps(result, indent=1) + "\n")
+        write_text_atomic(args.json, json_text(result, str(args.json)))
     return 0
 
 

@@ -25,4 +25,4 @@ def test_reports_with_numpy_values_are_written_as_json_numbers_and_lists(tmp_pat
 def test_a_report_json_cannot_hold_names_its_file(tmp_path):
     with pytest.raises(TypeError, match=r"report\.json: object is not JSON serializable"):
         write_result_unit(tmp_path / "out", _trajectory(), {"bad": object()})
-    assert not (tmp_path / "out" / "report.json").exists()
+    assert not (tmp_path / "out").exists()  # nothing of the unit written, trajectory.csv neither

@@ -134,23 +134,25 @@ def test_soft_stance_is_the_learned_probability_and_weighs_both_estimators(share
         datasets.walk_stances([walk], "shoe", soft=True)
 
 
-def test_ekf_settings_from_the_command_line_replace_the_defaults(sim_walks):
+def test_ekf_settings_reach_the_filter(sim_walks):
     from pdr.ekf import EkfConfig
 
-    cfg = datasets.ekf_settings(["gyr_noise=6.2e-4", "zaru=true"])
-    assert cfg == replace(EkfConfig(), gyr_noise=6.2e-4, zaru=True)
-    assert datasets.ekf_settings([]) == EkfConfig()
-    for bad, message in (("bogus=1", "NAME=VALUE"), ("gyr_noise", "NAME=VALUE"),
-                         ("zaru=yes", "true or false"), ("gyr_noise=x", "not a number"),
-                         ("gyr_noise=-1", "gyr_noise")):  # fmt: skip
-        with pytest.raises(ValueError, match=message):
-            datasets.ekf_settings([bad])
-    # the settings reach the filter: another gyro noise, another error
     stances = [w.stance for w in sim_walks]
     default = run_ekf(sim_walks, stances, "armse_2d_m")
     other = run_ekf(sim_walks, stances, "armse_2d_m", config=replace(EkfConfig(), gyr_noise=0.05))
     assert default == run_ekf(sim_walks, stances, "armse_2d_m", config=EkfConfig())
     assert all(a != b for a, b in zip(default, other, strict=True))
+
+
+def test_bad_ekf_settings_and_estimators_are_usage_errors(capsys):
+    for argv, message in ((["--ekf", "bogus=1"], "unknown key"),
+                          (["--ekf", "gyr_noise"], "NAME=VALUE"), (["--ekf", "zaru=yes"], "zaru"),
+                          (["--ekf", "gyr_noise=-1"], "gyr_noise"),
+                          (["--estimators", "ekf,filter"], "--estimators")):  # fmt: skip
+        with pytest.raises(SystemExit) as exit_info:
+            datasets.main(["pyshoe", *argv])
+        assert exit_info.value.code == 2
+        assert message in capsys.readouterr().err
 
 
 def test_an_unknown_estimator_is_refused():

@@ -154,3 +154,18 @@ def test_pdr_smooth_with_a_config_of_the_wrong_type_exits_2_naming_the_key(tmp_p
     err = capsys.readouterr().err
     assert f"pdr: error: {bad}: solver.max_iterations: expected an integer, got 2.5" in err
     assert not out.exists()
+
+
+def test_overrides_replace_defaults_as_yaml_scalars_and_refuse_bad_items():
+    from pdr.config import from_overrides
+    from pdr.ekf import EkfConfig
+
+    cfg = from_overrides(EkfConfig, ["gyr_noise=1e-3", "zaru=true", "zupt_std=1"], "--ekf")
+    assert cfg == dataclasses.replace(EkfConfig(), gyr_noise=1e-3, zaru=True, zupt_std=1.0)
+    assert from_overrides(EkfConfig, [], "--ekf") == EkfConfig()
+    for item, message in (("bogus=1", "--ekf: unknown key"), ("gyr_noise", "not NAME=VALUE"),
+                          ("=1", "not NAME=VALUE"), ("zaru=yes", "zaru"),
+                          ("gyr_noise=x", "gyr_noise"), ("gyr_noise=[", "not a YAML value"),
+                          ("gyr_noise=-1", "gyr_noise")):  # fmt: skip
+        with pytest.raises(ConfigError, match=message):
+            from_overrides(EkfConfig, [item], "--ekf")
