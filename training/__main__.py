@@ -1,8 +1,9 @@
-"""``python -m training fit|trajectory|export|quantize|latency|downstream …``: detectors.
+"""``python -m training fit|trajectory|export|quantize|latency|downstream|crossval …``: detectors.
 
 ``fit`` trains on the labels (LightningCLI), ``trajectory`` fine-tunes on the trajectory
 (``training/trajectory.py``), ``export`` writes the ONNX model and its card, ``quantize`` its
-int8 version (``training/quantize.py``).
+int8 version (``training/quantize.py``), ``crossval`` compares recipes by 5-fold
+cross-validation over the training walks (``training/crossval.py``).
 
 ``fit``/``validate``/… go to LightningCLI, which needs the ``train`` extra (lightning, onnx,
 ``jsonargparse[signatures]``). Relative paths in a config (``runs/tcn``, …) are relative to the
@@ -65,6 +66,10 @@ def main(argv: list[str] | None = None) -> int:
 
         torch_threads()
         return trajectory_main(args[1:])
+    if args and args[0] == "crossval":
+        from training.crossval import main as crossval_main
+
+        return crossval_main(args[1:])
     if args and args[0] == "downstream":
         from training.downstream import main as downstream_main
 

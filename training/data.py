@@ -46,7 +46,7 @@ from pdr.detect.features import (
     normalize,
 )
 from pdr.detect.onnx_detector import RATE_TOLERANCE
-from pdr.detect.scores import PYSHOE_VALIDATION, PYSHOE_WALKS
+from pdr.detect.scores import CROSSVAL_FOLDS, PYSHOE_VALIDATION, PYSHOE_WALKS, crossval_fold
 from pdr.resources import shared_data_root
 
 VAL_POSITIONS: tuple[int, ...] = tuple(PYSHOE_WALKS.index(n) for n in PYSHOE_VALIDATION)
@@ -401,6 +401,11 @@ class StanceDataModule(L.LightningDataModule):
         data_dir: the pyshoe_vicon folder (None: :func:`default_data_dir`).
         val_positions: positions of the validation walks in the sorted folder list.
         max_train_walks: use only the first this many training walks (None: all; for tests).
+        hold_out_fold: leave fold ``hold_out_fold`` of ``folds`` of the training walks out of
+            training (:func:`pdr.detect.scores.crossval_fold`; fold 2 of 5 is the inner
+            validation split), so that recipes can be compared on walks not trained on (model
+            selection, ``python -m training crossval``) without touching the validation walks.
+        folds: number of folds for ``hold_out_fold``.
         rate_hz: the sample rate the model is for, Hz (the pyshoe walks are at ~200.1 Hz).
         feature_window_s: window of the gravity-direction estimate in the features, s.
         crop_s: length of a training crop (weighted part), s.
@@ -421,6 +426,8 @@ class StanceDataModule(L.LightningDataModule):
         data_dir: str | None = None,
         val_positions: tuple[int, ...] = VAL_POSITIONS,
         max_train_walks: int | None = None,
+        hold_out_fold: int | None = None,
+        folds: int = CROSSVAL_FOLDS,
         rate_hz: float = 200.0,
         feature_window_s: float = 1.0,
         crop_s: float = 5.0,
@@ -451,9 +458,8 @@ class StanceDataModule(L.LightningDataModule):
         if self.train_walks:
             return
         hp = self.hparams
-        train_dirs, val_dirs = split_walk_dirs(self.data_dir, hp.val_positions)
-        if hp.max_train_walks is not None:
-            train_dirs = train_dirs[: hp.max_train_walks]
+        train_dirs = self.training_dirs()
+        _, val_dirs = split_walk_dirs(self.data_dir, hp.val_positions)
 
         def read(d: Path) -> LabelledWalk:
             return read_labelled(d, hp.ignore_margin, hp.vicon_weight, self.rate_hz)
@@ -467,6 +473,15 @@ class StanceDataModule(L.LightningDataModule):
             for w in self.train_walks
         ]
         self.feature_mean, self.feature_std = normalization_stats(feats)
+
+    def training_dirs(self) -> list[Path]:
+        """Folders of the real walks trained on (``max_train_walks``, ``hold_out_fold``)."""
+        hp = self.hparams
+        dirs, _ = split_walk_dirs(self.data_dir, hp.val_positions)
+        if hp.hold_out_fold is not None:
+            held_out = set(crossval_fold([d.name for d in dirs], hp.hold_out_fold, hp.folds))
+            dirs = [d for d in dirs if d.name not in held_out]
+        return dirs[: hp.max_train_walks]
 
     def held_out_simulated(self) -> list[LabelledWalk]:
         """Return the held-out simulated walks (simulated on first use)."""

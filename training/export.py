@@ -40,7 +40,7 @@ from pdr.detect.features import FEATURE_NAMES
 from pdr.detect.onnx_detector import OnnxStanceDetector, sha256_file
 from pdr.detect.scores import best_threshold, calibration
 from pdr.errors import PdrError
-from training.data import Augment, LabelledWalk, SimSpec, StanceDataModule, split_walk_dirs
+from training.data import Augment, LabelledWalk, SimSpec, StanceDataModule
 from training.metrics import mean_scores, walk_scores
 from training.model import StanceDetectorModule, StanceProbability, StanceTCN
 
@@ -194,8 +194,7 @@ def main(argv: list[str] | None = None) -> int:
         from pdr.detect.registry import detect_stance
         from training.downstream import ekf_threshold, read_walks
 
-        train_dirs, _ = split_walk_dirs(dm.data_dir, dm.hparams.val_positions)
-        walks = read_walks(train_dirs[: dm.hparams.max_train_walks])
+        walks = read_walks(dm.training_dirs())
         probs = [detect_stance(w, str(out)).p_stance for w in walks]
         threshold, medians = ekf_threshold(walks, probs)
         card["threshold_from"] = (

@@ -1,7 +1,7 @@
 """Evaluation on the public real datasets: the smoother and the EKF against the sources' results.
 
 Run it as ``python -m pdr.bench.datasets pyshoe|koroglu [--config FILE]
-[--walks train|val|inner|all] [--rate HZ] [--detector D] [--soft] [--ekf NAME=VALUE ...]
+[--walks train|val|inner|all|fold0…fold4] [--rate HZ] [--detector D] [--soft] [--ekf NAME=VALUE ...]
 [--estimators smoother,ekf] [--json OUT]``. It prints one row per walk and the medians, and
 writes the same as JSON. ``--ekf`` sets an EKF setting other than its default
 (:class:`pdr.ekf.EkfConfig`, e.g. ``--ekf gyr_noise=6.2e-4``); ``--estimators ekf`` runs the
@@ -14,7 +14,8 @@ filter alone (seconds for a whole dataset).
   ZUPT-EKF with the same per-trial tuned detector). ``--walks`` picks
   :data:`pdr.detect.scores.PYSHOE_TRAIN` (30 walks), :data:`~pdr.detect.scores.PYSHOE_VALIDATION`
   (8), :data:`~pdr.detect.scores.PYSHOE_INNER_VALIDATION` (``inner``: 6 of the training walks,
-  for model selection) or all.
+  for model selection), fold I of the training walks' 5-fold cross-validation (``foldI``,
+  :func:`pdr.detect.scores.crossval_fold`; ``inner`` is ``fold2``) or all.
 * ``koroglu``: the 5 hallway walks of ``shared/data/koroglu_gx5_raw`` (single GX5-25, no stance
   labels, footprint positions at stride ends only). Stance from ``--detector`` (default
   ``learned``). Metric: RMSE at the footprints after SE(2) alignment (``ate_rmse_2d_m`` of
@@ -67,10 +68,12 @@ from pdr.data.trajectory import Trajectory
 from pdr.data.walk import Walk, to_batch
 from pdr.detect.registry import detect_stance, is_learned
 from pdr.detect.scores import (
+    CROSSVAL_FOLDS,
     PYSHOE_INNER_VALIDATION,
     PYSHOE_TRAIN,
     PYSHOE_VALIDATION,
     PYSHOE_WALKS,
+    crossval_fold,
     stride_recall,
 )
 from pdr.ekf import EkfConfig
@@ -86,6 +89,8 @@ METRIC = {"pyshoe": "armse_2d_m", "koroglu": "ate_rmse_2d_m"}
 _DIRS = {"pyshoe": "pyshoe_vicon", "koroglu": "koroglu_gx5_raw"}
 #: The estimators the harness runs (``estimators`` of :func:`evaluate_dataset`).
 ESTIMATORS = ("smoother", "ekf")
+#: The ``walks`` choices of :func:`walk_names`.
+WALK_SPLITS = ("train", "val", "inner", "all") + tuple(f"fold{i}" for i in range(CROSSVAL_FOLDS))
 
 
 def dataset_dir(dataset: str, root: Path | None = None) -> Path:
@@ -94,11 +99,14 @@ def dataset_dir(dataset: str, root: Path | None = None) -> Path:
 
 
 def walk_names(dataset: str, walks: str = "all", root: Path | None = None) -> list[str]:
-    """Directory names of a dataset's walks; ``walks`` is ``train``, ``val``, ``inner`` or ``all``.
+    """Directory names of a dataset's walks; ``walks`` is one of :data:`WALK_SPLITS`.
 
-    ``inner``: the inner validation split of the training walks (model selection).
+    ``inner``: the inner validation split of the training walks (model selection); ``foldI``:
+    fold I of the training walks' cross-validation (:func:`pdr.detect.scores.crossval_fold`).
     """
     if dataset == "pyshoe":
+        if walks.startswith("fold"):
+            return list(crossval_fold(PYSHOE_TRAIN, int(walks[4:])))
         return list({"train": PYSHOE_TRAIN, "val": PYSHOE_VALIDATION, "all": PYSHOE_WALKS,
                      "inner": PYSHOE_INNER_VALIDATION}[walks])  # fmt: skip
     if walks != "all":
@@ -350,7 +358,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pdr.bench.datasets", description=__doc__)
     ap.add_argument("dataset", choices=sorted(METRIC))
     ap.add_argument("--config", type=Path, help="smoother YAML (default: defaults)")
-    ap.add_argument("--walks", choices=("train", "val", "inner", "all"), default="all")
+    ap.add_argument("--walks", choices=WALK_SPLITS, default="all")
     ap.add_argument("--detector", help="stance detector instead of the labels")
     ap.add_argument("--batch-size", type=int, default=8)
     ap.add_argument("--rate", type=float, metavar="HZ", help="resample the walks to HZ first")

@@ -47,9 +47,20 @@ STRIDE_TOLERANCE_S = 0.1
 PYSHOE_VALIDATION: tuple[str, ...] = PYSHOE_WALKS[::5]
 #: Training walks: the other 30.
 PYSHOE_TRAIN: tuple[str, ...] = tuple(n for n in PYSHOE_WALKS if n not in PYSHOE_VALIDATION)
-#: The inner validation split of the 30 training walks (every fifth from the third): model
-#: selection of the trajectory fine-tuning (``training/trajectory.py``); never trained on there.
-PYSHOE_INNER_VALIDATION: tuple[str, ...] = PYSHOE_TRAIN[2::5]
+#: Folds of the cross-validation over the training walks (``python -m training crossval``).
+CROSSVAL_FOLDS = 5
+
+
+def crossval_fold(names: Sequence[str], fold: int, folds: int = CROSSVAL_FOLDS) -> tuple[str, ...]:
+    """Fold ``fold`` (0 … folds − 1) of the sorted ``names``: every ``folds``-th from ``fold``."""
+    if not 0 <= fold < folds:
+        raise ValueError(f"fold {fold} is not one of 0 … {folds - 1}")
+    return tuple(sorted(names)[fold::folds])
+
+
+#: The inner validation split of the 30 training walks (fold 2 of 5): model selection of the
+#: trajectory fine-tuning (``training/trajectory.py``); never trained on there.
+PYSHOE_INNER_VALIDATION: tuple[str, ...] = crossval_fold(PYSHOE_TRAIN, 2)
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,9 @@ def test_split_names():
     val = datasets.walk_names("pyshoe", "val")
     assert len(train) == 30 and len(val) == 8 and not set(train) & set(val)
     assert sorted(train + val) == datasets.walk_names("pyshoe", "all")
+    folds = [datasets.walk_names("pyshoe", f"fold{i}") for i in range(5)]
+    assert sorted(sum(folds, [])) == sorted(train)
+    assert folds[2] == datasets.walk_names("pyshoe", "inner")
     with pytest.raises(ValueError):
         datasets.walk_names("koroglu", "train")
 

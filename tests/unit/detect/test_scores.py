@@ -88,6 +88,18 @@ def test_pyshoe_split(shared_data):
     assert sorted(PYSHOE_TRAIN + PYSHOE_VALIDATION) == names and len(PYSHOE_TRAIN) == 30
 
 
+def test_crossval_folds_partition_the_training_walks_and_fold_2_is_the_inner_split():
+    from pdr.detect.scores import PYSHOE_INNER_VALIDATION, crossval_fold
+
+    folds = [crossval_fold(PYSHOE_TRAIN, i) for i in range(5)]
+    assert sorted(n for f in folds for n in f) == sorted(PYSHOE_TRAIN)
+    assert [len(f) for f in folds] == [6] * 5
+    assert folds[2] == PYSHOE_INNER_VALIDATION
+    assert crossval_fold(["c", "a", "b"], 0, folds=2) == ("a", "c")
+    with pytest.raises(ValueError, match="fold 5"):
+        crossval_fold(PYSHOE_TRAIN, 5)
+
+
 def test_stride_recall_counts_strides_with_stance_nearby():
     from pdr.detect.scores import stride_recall
 

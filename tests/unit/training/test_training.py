@@ -298,6 +298,16 @@ def test_mean_scores_average_over_walks_and_skip_missing_timing():
     assert m["f1"] == 0.75 and m["precision"] == 0.625 and m["onset_error_s"] == 0.01
 
 
+def test_a_held_out_fold_is_left_out_of_training_and_the_threshold_search(toy_data_dir):
+    dm = StanceDataModule(data_dir=str(toy_data_dir), hold_out_fold=1, folds=3, **TINY_DATA)
+    assert [d.name for d in dm.training_dirs()] == ["walk1", "walk3"]  # walk2 held out
+    dm.setup("fit")
+    assert [w.name for w in dm.train_walks] == ["toy1", "toy3"]
+    assert [w.name for w in dm.val_walks] == ["toy0"]
+    full = StanceDataModule(data_dir=str(toy_data_dir), **TINY_DATA).training_dirs()
+    assert [d.name for d in full] == ["walk1", "walk2", "walk3"]
+
+
 def test_validation_split_is_the_shared_one(shared_data):
     from pdr.detect.scores import PYSHOE_VALIDATION
 
