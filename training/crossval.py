@@ -19,7 +19,8 @@ the last epoch in ``final.ckpt``, as ``configs/detector/tcn.yaml`` does). ``--jo
 at once, each a process on one torch thread. ``DIR/crossval.json`` gets every held-out walk's
 errors, the medians and means, the fit arguments and, with ``--baseline``, the paired
 comparison against another crossval run (wins where this recipe's error is lower, and a
-bootstrap 90 % interval of the median paired difference). ``DIR`` must not exist yet.
+bootstrap 90 % interval of the median paired difference). ``DIR`` must not exist yet. Exit
+status 0, 2 for bad arguments, 1 where a step failed (the message names its log).
 """
 
 from __future__ import annotations
@@ -128,11 +129,17 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--out {args.out} exists: crossval writes a new folder")
     baseline = None
     if args.baseline is not None:
+        if not (args.baseline / "crossval.json").is_file():
+            ap.error(f"--baseline {args.baseline}: no crossval.json there")
         baseline = json.loads((args.baseline / "crossval.json").read_text())
     args.out.mkdir(parents=True)
-    with ThreadPoolExecutor(max_workers=max(args.jobs, 1)) as pool:
-        folds = list(pool.map(lambda f: run_fold(f, args.out, args, fit_args),
-                              range(CROSSVAL_FOLDS)))  # fmt: skip
+    try:
+        with ThreadPoolExecutor(max_workers=max(args.jobs, 1)) as pool:
+            folds = list(pool.map(lambda f: run_fold(f, args.out, args, fit_args),
+                                  range(CROSSVAL_FOLDS)))  # fmt: skip
+    except RuntimeError as e:
+        print(f"python -m training crossval: error: {e}", file=sys.stderr)
+        return 1
     rows = sorted((r for f in folds for r in f["rows"]), key=lambda r: r["walk"])
     result = {"fit_args": fit_args, "config": str(args.config),
               "smoother_config": str(args.smoother_config), "rows": rows,

@@ -62,7 +62,16 @@ def test_crossval_fits_every_fold_and_compares_with_a_baseline(tmp_path, monkeyp
         crossval.main(["--out", str(new)])
 
 
-def test_a_failing_step_names_its_log(tmp_path):
+def test_a_failing_step_names_its_log(tmp_path, monkeypatch, capsys):
     log = tmp_path / "x.log"
     with pytest.raises(RuntimeError, match="x.log"):
         crossval._run(["python", "-c", "import sys; sys.exit(3)"], log)
+
+    def failing_fit(cmd, log):
+        raise RuntimeError(f"fit exited with 1: see {log}")
+
+    monkeypatch.setattr(crossval, "_run", failing_fit)
+    assert crossval.main(["--out", str(tmp_path / "cv")]) == 1
+    assert "fit.log" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # no crossval.json in the baseline folder
+        crossval.main(["--out", str(tmp_path / "cv2"), "--baseline", str(tmp_path)])
