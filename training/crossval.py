@@ -34,10 +34,11 @@ from pathlib import Path
 
 import numpy as np
 
-from pdr.bench.datasets import ESTIMATORS
+from pdr.bench.datasets import ESTIMATORS, parse_estimators
 from pdr.data.atomic import write_text_atomic
 from pdr.data.io import json_text
 from pdr.detect.scores import CROSSVAL_FOLDS
+from pdr.resources import config_path
 
 #: Bootstrap resamples of the paired comparison.
 BOOTSTRAP = 2000
@@ -78,11 +79,17 @@ def _errors(rows: list[dict], key: str) -> dict[str, float]:
 
 
 def paired(mine: dict[str, float], theirs: dict[str, float], seed: int = 0) -> dict:
-    """Wins, losses, ties and the median paired difference (mine − theirs, m) with a 90 % CI."""
+    """Wins, losses, ties and the median paired difference (mine − theirs, m) with a 90 % CI.
+
+    Over the walks in both; an error is inf where the estimator failed: a walk where one of the
+    two failed counts ±1 km (the worse side), one where both failed a tie (0).
+    """
     names = sorted(set(mine) & set(theirs))
     a = np.array([mine[n] for n in names])
     b = np.array([theirs[n] for n in names])
-    diff = np.where(np.isfinite(a) & np.isfinite(b), a - b, np.sign(a - b) * 1e3)
+    with np.errstate(invalid="ignore"):  # inf − inf
+        diff = np.where(np.isfinite(a) & np.isfinite(b), a - b,
+                        np.where(a == b, 0.0, np.sign(a - b) * 1e3))  # fmt: skip
     rng = np.random.default_rng(seed)
     boot = np.median(diff[rng.integers(0, len(diff), (BOOTSTRAP, len(diff)))], axis=1)
     return {
@@ -94,7 +101,7 @@ def paired(mine: dict[str, float], theirs: dict[str, float], seed: int = 0) -> d
 
 
 def summarize(rows: list[dict], estimators: list[str]) -> dict:
-    """Median and mean (over finite errors) and failure count per estimator."""
+    """Median (failures counted as inf), mean of the finite errors and failures, per estimator."""
     out = {}
     for est in estimators:
         e = np.array(list(_errors(rows, f"{est}_m").values()))
@@ -115,16 +122,19 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m training crossval", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     ap.add_argument("--out", type=Path, required=True, help="folder for the folds (must be new)")
-    ap.add_argument("--config", type=Path, default=Path("configs/detector/tcn.yaml"))
+    ap.add_argument("--config", type=Path, default=config_path("detector", "tcn.yaml"))
     ap.add_argument("--smoother-config", type=Path,
-                    default=Path("configs/smoother/real-single-imu-detected.yaml"))  # fmt: skip
+                    default=config_path("smoother", "real-single-imu-detected.yaml"))  # fmt: skip
     ap.add_argument("--estimators", default=",".join(ESTIMATORS))
     ap.add_argument("--jobs", type=int, default=1, help="folds run at once (default 1)")
     ap.add_argument("--baseline", type=Path, help="another crossval folder to compare with")
     args = ap.parse_args(argv)
-    estimators = [x.strip() for x in args.estimators.split(",") if x.strip()]
-    if not estimators or set(estimators) - set(ESTIMATORS):
-        ap.error(f"--estimators: {' and/or '.join(ESTIMATORS)}, not {args.estimators!r}")
+    try:
+        estimators = parse_estimators(args.estimators)
+    except ValueError as e:
+        ap.error(str(e))
+    if args.jobs < 1:
+        ap.error(f"--jobs must be at least 1, got {args.jobs}")
     if args.out.exists():
         ap.error(f"--out {args.out} exists: crossval writes a new folder")
     baseline = None
@@ -134,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
         baseline = json.loads((args.baseline / "crossval.json").read_text())
     args.out.mkdir(parents=True)
     try:
-        with ThreadPoolExecutor(max_workers=max(args.jobs, 1)) as pool:
+        with ThreadPoolExecutor(max_workers=args.jobs) as pool:
             folds = list(pool.map(lambda f: run_fold(f, args.out, args, fit_args),
                                   range(CROSSVAL_FOLDS)))  # fmt: skip
     except RuntimeError as e:

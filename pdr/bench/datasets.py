@@ -93,6 +93,14 @@ ESTIMATORS = ("smoother", "ekf")
 WALK_SPLITS = ("train", "val", "inner", "all") + tuple(f"fold{i}" for i in range(CROSSVAL_FOLDS))
 
 
+def parse_estimators(text: str) -> list[str]:
+    """The estimators of a comma-separated ``--estimators`` value; ValueError if none or unknown."""
+    estimators = [x.strip() for x in text.split(",") if x.strip()]
+    if not estimators or set(estimators) - set(ESTIMATORS):
+        raise ValueError(f"--estimators: {' and/or '.join(ESTIMATORS)}, not {text!r}")
+    return estimators
+
+
 def dataset_dir(dataset: str, root: Path | None = None) -> Path:
     """The folder of a dataset's walks under ``root`` (None: :func:`shared_data_root`)."""
     return (root or shared_data_root()) / _DIRS[dataset]
@@ -382,11 +390,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     cfg = load_config(SmootherConfig, args.config)
     try:
         ekf = from_overrides(EkfConfig, args.ekf, "--ekf")
-    except ConfigError as e:
+        estimators = parse_estimators(args.estimators)
+    except (ConfigError, ValueError) as e:
         ap.error(str(e))
-    estimators = [x.strip() for x in args.estimators.split(",") if x.strip()]
-    if not estimators or set(estimators) - set(ESTIMATORS):
-        ap.error(f"--estimators: {' and/or '.join(ESTIMATORS)}, not {args.estimators!r}")
     result = evaluate_dataset(args.dataset, args.walks, cfg, args.detector, args.batch_size,
                               rate_hz=args.rate, soft=args.soft, ekf_config=ekf,
                               estimators=estimators)  # fmt: skip

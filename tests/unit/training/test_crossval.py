@@ -21,6 +21,8 @@ def test_paired_comparison_counts_wins_and_bounds_the_median_difference():
     assert cmp["median_difference_m"] == pytest.approx(-0.005)
     lo, hi = cmp["median_difference_ci90_m"]
     assert lo <= cmp["median_difference_m"] <= hi
+    both_failed = crossval.paired({"a": np.inf, "b": 0.01}, {"a": np.inf, "b": 0.03})
+    assert both_failed["ties"] == 1 and both_failed["median_difference_m"] == pytest.approx(-0.01)
 
 
 def test_summary_counts_failures_and_leaves_them_out_of_the_mean():
@@ -75,3 +77,7 @@ def test_a_failing_step_names_its_log(tmp_path, monkeypatch, capsys):
     assert "fit.log" in capsys.readouterr().err
     with pytest.raises(SystemExit):  # no crossval.json in the baseline folder
         crossval.main(["--out", str(tmp_path / "cv2"), "--baseline", str(tmp_path)])
+    for bad in (["--jobs", "0"], ["--estimators", "kalman"]):
+        with pytest.raises(SystemExit):
+            crossval.main(["--out", str(tmp_path / "cv3"), *bad])
+    assert not (tmp_path / "cv2").exists() and not (tmp_path / "cv3").exists()
